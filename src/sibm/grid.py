@@ -1,0 +1,152 @@
+"""The periodic Eulerian grid and its discrete Fourier operators, eqs. (3.41)–(3.48).
+
+Fields are stored component-first: a velocity field has shape ``(3, N, N, N)`` in physical
+space and ``(3, N, N, N//2 + 1)`` in Fourier space. Only the half spectrum k₃ ≤ N/2 of a real
+field is stored (``numpy.fft.rfftn`` layout); the other half follows from û_{N−k} = conj(û_k).
+Transforms use the paper's normalization (3.41)–(3.42): û_k = N⁻³ Σ_m u_m e^{−2πi m·k/N}.
+"""
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+SPATIAL_AXES = (-3, -2, -1)
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A periodic cube of side ``L`` (nm) with ``N`` points per direction at x_m = m h."""
+
+    N: int
+    L: float
+
+    def __post_init__(self):
+        if not isinstance(self.N, (int, np.integer)) or self.N < 4 or self.N % 2:
+            raise ValueError(f"grid.N = {self.N!r}: must be an even integer >= 4")
+        if not np.isfinite(self.L) or self.L <= 0:
+            raise ValueError(f"grid.L = {self.L!r}: must be a positive length in nm")
+
+    @property
+    def h(self) -> float:
+        """Mesh width h = L/N."""
+        return self.L / self.N
+
+    @property
+    def physical_shape(self) -> tuple[int, int, int]:
+        return (self.N, self.N, self.N)
+
+    @property
+    def spectral_shape(self) -> tuple[int, int, int]:
+        return (self.N, self.N, self.N // 2 + 1)
+
+    @property
+    def volume(self) -> float:
+        return self.L**3
+
+
+def wavenumber_indices(grid: Grid):
+    """Integer indices (k₁, k₂, k₃) of the stored half spectrum, shaped to broadcast."""
+    N = grid.N
+    k_full = np.arange(N)
+    k_half = np.arange(N // 2 + 1)
+    return (k_full[:, None, None], k_full[None, :, None], k_half[None, None, :])
+
+
+def gradient_symbol(grid: Grid):
+    """The real vector s_k = sin(2πk/N) with D̂_k = (i/h) s_k, eq. (3.45), as three
+    broadcastable NumPy arrays."""
+    return tuple(np.sin(2.0 * np.pi * k / grid.N) for k in wavenumber_indices(grid))
+
+
+def laplacian_rate(grid: Grid, kinematic_viscosity: float) -> np.ndarray:
+    """1/τ_k = (4μ/(ρh²)) Σ_α sin²(πk_α/N), eq. (3.46), on the half spectrum (0 at k = 0)."""
+    k1, k2, k3 = wavenumber_indices(grid)
+    N = grid.N
+    s2 = np.sin(np.pi * k1 / N) ** 2 + np.sin(np.pi * k2 / N) ** 2 + np.sin(np.pi * k3 / N) ** 2
+    return 4.0 * kinematic_viscosity / grid.h**2 * s2
+
+
+def in_K(grid: Grid) -> np.ndarray:
+    """Mask of the set 𝒦 of eq. (3.48): every k_α is 0 or N/2, where D̂_k = 0.
+
+    These are also exactly the self-conjugate modes k ≡ −k (mod N), so a real field is real there.
+    """
+    k1, k2, k3 = wavenumber_indices(grid)
+    half = grid.N // 2
+    mask = ((k1 == 0) | (k1 == half)) & ((k2 == 0) | (k2 == half)) & ((k3 == 0) | (k3 == half))
+    return np.broadcast_to(mask, grid.spectral_shape).copy()
+
+
+def half_spectrum_weights(grid: Grid) -> np.ndarray:
+    """Multiplicity of each stored mode in the full spectrum: 1 on the planes k₃ = 0 and
+    k₃ = N/2 (whose conjugates are stored too), 2 elsewhere. Σ_full |û|² = Σ_half w |û|²."""
+    w = np.full(grid.spectral_shape, 2.0)
+    w[..., 0] = 1.0
+    w[..., -1] = 1.0
+    return w
+
+
+def unique_mode_mask(grid: Grid) -> np.ndarray:
+    """Mask selecting each pair {k, N−k} of the full spectrum exactly once (k = 0 excluded)."""
+    k1, k2, k3 = np.broadcast_arrays(*wavenumber_indices(grid))
+    N = grid.N
+    mask = np.ones(grid.spectral_shape, dtype=bool)
+    for plane in (0, N // 2):
+        on_plane = k3 == plane
+        # within a self-conjugate plane keep the lexicographically smaller of k and −k
+        c1, c2 = (-k1) % N, (-k2) % N
+        keep = (k1 < c1) | ((k1 == c1) & (k2 <= c2))
+        mask &= ~on_plane | keep
+    mask[0, 0, 0] = False
+    return mask
+
+
+def to_spectral(field, grid: Grid):
+    """û_k of eq. (3.41) for a real field with spatial axes last."""
+    return jnp.fft.rfftn(field, axes=SPATIAL_AXES) / grid.N**3
+
+
+def to_physical(field_hat, grid: Grid):
+    """u_m of eq. (3.42) from a half spectrum."""
+    return jnp.fft.irfftn(field_hat, s=grid.physical_shape, axes=SPATIAL_AXES) * grid.N**3
+
+
+def project_divergence_free(v_hat, s, inv_s2):
+    """P⊥_k v̂_k = v̂_k − s_k (s_k·v̂_k)/|s_k|², eq. (3.47), with P⊥ = I on 𝒦 (``inv_s2`` = 0 there).
+
+    D̂_k ∥ s_k, so P⊥ removes exactly the component that D̂_k· would see.
+    """
+    s1, s2, s3 = s
+    along = (s1 * v_hat[0] + s2 * v_hat[1] + s3 * v_hat[2]) * inv_s2
+    return jnp.stack([v_hat[0] - s1 * along, v_hat[1] - s2 * along, v_hat[2] - s3 * along])
+
+
+def inverse_s2(grid: Grid) -> np.ndarray:
+    """1/|s_k|² off 𝒦 and 0 on 𝒦, the factor used by the projections (3.47) and pressure (3.49)."""
+    s1, s2, s3 = gradient_symbol(grid)
+    s_sq = np.broadcast_to(s1**2 + s2**2 + s3**2, grid.spectral_shape)
+    out = np.zeros(grid.spectral_shape)
+    off = ~in_K(grid)
+    out[off] = 1.0 / s_sq[off]
+    return out
+
+
+def hermitian_white_noise(key, grid: Grid, leading_shape=(3,)):
+    """Fourier coefficients of real white noise: the half spectrum of Ŵ = N^{3/2} × (3.41) of a
+    field of independent standard normals.
+
+    Off 𝒦, Ŵ_k is complex with independent real and imaginary parts of variance ½; on 𝒦 it is
+    real with variance 1; and Ŵ_{N−k} = conj(Ŵ_k) holds inside the stored self-conjugate planes.
+    The paper's Ĝ_k of (3.53) is √2 Ŵ_k off 𝒦 and Ŵ_k on 𝒦.
+    """
+    shape = tuple(leading_shape) + grid.spectral_shape
+    z = jax.random.normal(key, (2,) + shape)
+    w = jax.lax.complex(z[0], z[1]) * np.sqrt(0.5)
+    # Symmetrize the planes k₃ = 0 and k₃ = N/2: W ← (W + conj(W_reflected))/√2 keeps the
+    # variance ½ per part off 𝒦 and gives real values of variance 1 on 𝒦.
+    planes = w[..., :: grid.N // 2]
+    reflected = jnp.roll(jnp.flip(planes, axis=(-3, -2)), 1, axis=(-3, -2))
+    symmetric = (planes + jnp.conj(reflected)) * np.sqrt(0.5)
+    return w.at[..., :: grid.N // 2].set(symmetric)

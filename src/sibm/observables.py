@@ -1,0 +1,39 @@
+"""Fluid observables: kinetic temperature (4.5) and modal temperatures (4.7).
+
+Temperature dof count. Eq. (4.3) counts 2(N³ − 8) + 3·8 = 2(N³ + 4) velocity degrees of freedom,
+including the three of the k = 0 mode. That mode has τ₀ = ∞ and ξ₀ = 0: the noise never drives
+it and internal forces sum to zero, so it stays at rest and carries no kinetic energy. The
+thermalized count is 2(N³ − 8) + 3·7 = 2N³ + 5, and :func:`temperature` divides by (N³ + 5/2) k_B
+instead of (N³ + 4) k_B. The relative difference, 1.5/(N³ + 4), is 6e-6 at N = 64 but 0.3% at N = 8,
+where the paper's count would bias the test of ⟨T⟩ = T.
+"""
+
+import jax.numpy as jnp
+import numpy as np
+
+from sibm.grid import Grid, half_spectrum_weights, in_K
+from sibm.units import BOLTZMANN
+
+
+def kinetic_energy(u_hat, grid: Grid, rho: float):
+    """(ρ/2) Σ_m |u_m|² h³ of eq. (4.2), evaluated by Parseval as (ρ/2) L³ Σ_k |û_k|²."""
+    weights = jnp.asarray(half_spectrum_weights(grid))
+    return 0.5 * rho * grid.volume * jnp.sum(weights * jnp.sum(jnp.abs(u_hat) ** 2, axis=0))
+
+
+def temperature(u_hat, grid: Grid, rho: float, k_B: float = BOLTZMANN):
+    """Instantaneous fluid temperature of eq. (4.5), with the thermalized dof count N³ + 5/2
+    in place of N³ + 4 (see the module docstring)."""
+    return kinetic_energy(u_hat, grid, rho) / ((grid.N**3 + 2.5) * k_B)
+
+
+def modal_dof(grid: Grid) -> np.ndarray:
+    """Degrees of freedom of each mode in (4.6): 3 on 𝒦, 2 off 𝒦."""
+    return np.where(in_K(grid), 3.0, 2.0)
+
+
+def modal_temperature(u_hat, grid: Grid, rho: float, k_B: float = BOLTZMANN):
+    """ρ L³ |û_k|² / (d_k k_B) for every stored mode, eq. (4.7) before the time average
+    (d_k = 3 on 𝒦, 2 off). Average it over time to get T_k. The k = 0 entry is always 0."""
+    dof = jnp.asarray(modal_dof(grid))
+    return rho * grid.volume * jnp.sum(jnp.abs(u_hat) ** 2, axis=0) / (dof * k_B)

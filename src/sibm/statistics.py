@@ -1,0 +1,45 @@
+"""Means and standard errors of correlated time series (NumPy; used at the edges, not in the step)."""
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class SeriesEstimate(NamedTuple):
+    mean: float
+    stderr: float
+    tau_int: float  # integrated autocorrelation time, in samples
+    n: int
+
+
+def autocorrelation(x) -> np.ndarray:
+    """Normalized autocorrelation ρ(t), t = 0…n−1, of a 1-D series (FFT, zero padded)."""
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    d = x - x.mean()
+    f = np.fft.rfft(d, 2 * n)
+    acov = np.fft.irfft(f * np.conj(f))[:n] / n
+    if acov[0] == 0:
+        return np.ones(n) if n else acov
+    return acov / acov[0]
+
+
+def integrated_autocorrelation_time(x, window_factor: float = 5.0) -> float:
+    """τ_int = 1 + 2 Σ_{t=1}^{M} ρ(t) with Sokal's automatic window: the smallest M ≥ c τ_int(M)."""
+    rho = autocorrelation(x)
+    if rho.size < 2:
+        return 1.0
+    tau = 2.0 * np.cumsum(rho) - 1.0  # τ_int(M) for M = 0, 1, …
+    m = np.arange(rho.size)
+    ok = m >= window_factor * tau
+    window = int(np.argmax(ok)) if ok.any() else rho.size - 1
+    return float(max(tau[window], 1.0 / rho.size))
+
+
+def mean_stderr(x) -> SeriesEstimate:
+    """Mean of a series and its standard error √(Var · τ_int / n) from the series' own autocorrelation."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 1 or x.size < 2:
+        raise ValueError(f"need a 1-D series of at least 2 values, got shape {x.shape}")
+    tau = integrated_autocorrelation_time(x)
+    return SeriesEstimate(float(x.mean()), float(np.sqrt(x.var() * tau / x.size)), tau, x.size)
