@@ -9,11 +9,21 @@ import pytest
 from sibm.fluid import (
     _exp_remainder_over_square,
     _tanh_defect_over_square,
+    draw_noise,
     fluid_coefficients,
     fluid_step,
     pressure_hat,
 )
-from sibm.grid import Grid, hermitian_white_noise, in_K, project_divergence_free, to_physical, to_spectral
+from sibm.grid import (
+    Grid,
+    divergence_free_white_noise,
+    hermitian_white_noise,
+    in_K,
+    project_divergence_free,
+    to_physical,
+    to_spectral,
+    transverse_basis,
+)
 
 GRID = Grid(8, 8.0)  # h = 1
 RHO, MU, KT, DT = 1.0, 1.0, 1.0, 0.2  # Δt/τ_k spans 0.15 … 2.4
@@ -40,8 +50,7 @@ def test_projected_fields_are_divergence_free():
     u = jnp.zeros((3,) + GRID.spectral_shape, dtype=complex)
     key = jax.random.key(0)
     for n in range(5):
-        k1, k2 = jax.random.split(jax.random.fold_in(key, n))
-        noise = (hermitian_white_noise(k1, GRID), hermitian_white_noise(k2, GRID))
+        noise = draw_noise(c, jax.random.fold_in(key, n), GRID)
         u, omega = fluid_step(c, u, _random_force_hat(n), noise)
         for field in (u, omega):
             assert np.max(np.abs(_s_dot(field))) < 1e-14 * np.max(np.abs(field))
@@ -83,7 +92,7 @@ def test_zero_mode_takes_the_exact_limit():
     c = _coeffs()
     f_hat = jnp.zeros((3,) + GRID.spectral_shape, dtype=complex).at[:, 0, 0, 0].set([1.0, 2.0, 3.0])
     key = jax.random.key(3)
-    noise = (hermitian_white_noise(key, GRID), hermitian_white_noise(jax.random.fold_in(key, 1), GRID))
+    noise = draw_noise(c, key, GRID)
     u0 = jnp.zeros_like(f_hat).at[:, 0, 0, 0].set([0.5, 0.0, -0.5])
     u, omega = fluid_step(c, u0, f_hat, noise)
     np.testing.assert_allclose(u[:, 0, 0, 0], np.array([0.5, 0, -0.5]) + DT * np.array([1, 2, 3.0]) / RHO, rtol=1e-15)
@@ -114,6 +123,36 @@ def test_white_noise_is_hermitian_with_unit_variance():
     se = np.where(in_K(GRID), np.sqrt(2.0 / n), np.sqrt(1.0 / n))
     assert np.all(np.abs(var - 1.0) < 4.5 * se)
     assert np.max(np.abs(np.asarray(w).imag[:, in_K(GRID)])) == 0
+
+
+def test_transverse_basis_is_orthonormal_even_and_transverse():
+    e1, e2, e3 = transverse_basis(GRID)
+    s = np.stack(np.broadcast_arrays(*[np.asarray(v) for v in _coeffs().s]))
+    K = in_K(GRID)
+    for a, b, expected in [(e1, e1, 1), (e2, e2, 1), (e1, e2, 0), (e3, e3, K), (e1, e3, 0), (e2, e3, 0)]:
+        np.testing.assert_allclose(np.sum(a * b, axis=0), np.broadcast_to(expected, K.shape), atol=1e-15)
+    for e in (e1, e2, e3):
+        assert np.max(np.abs(np.sum(e * s, axis=0))) < 1e-15
+        # even in k inside the self-conjugate planes: e(N − k) = e(k)
+        for plane in (0, GRID.N // 2):
+            p = e[..., plane]
+            np.testing.assert_array_equal(p, np.roll(np.flip(p, axis=(1, 2)), 1, axis=(1, 2)))
+
+
+def test_divergence_free_noise_has_covariance_P_perp():
+    c = _coeffs()
+    n = 4000
+    keys = jax.random.split(jax.random.key(6), n)
+    w = np.asarray(jax.lax.map(lambda k: divergence_free_white_noise(k, GRID, c.noise_basis), keys, batch_size=500))
+    back = np.asarray(to_spectral(to_physical(jnp.asarray(w[:10]), GRID), GRID))
+    np.testing.assert_allclose(back, w[:10], atol=1e-12)  # Hermitian
+    cov = np.einsum("nakmp,nbkmp->abkmp", w, np.conj(w)) / n
+    s = np.stack(np.broadcast_arrays(*[np.asarray(v) for v in c.s]))
+    s_sq = np.sum(s**2, axis=0)
+    K = in_K(GRID)
+    P = np.eye(3)[:, :, None, None, None] - np.where(K, 0.0, s[:, None] * s[None, :] / np.where(K, 1.0, s_sq))
+    # each entry is a mean of n products of unit-variance parts: standard error ≤ √(2/n)
+    assert np.max(np.abs(cov - P)) < 5 * np.sqrt(2.0 / n)
 
 
 @pytest.mark.parametrize("y", [1e-12, 1e-6, 0.009, 0.011, 0.3, 5.0])
@@ -174,8 +213,7 @@ def one_step_samples():
 
     @jax.jit
     def sample(key):
-        k1, k2 = jax.random.split(key)
-        noise = (hermitian_white_noise(k1, GRID), hermitian_white_noise(k2, GRID))
+        noise = draw_noise(c, key, GRID)
         u, omega = fluid_step(c, u0, jnp.zeros_like(u0), noise)
         return u[:, idx[0], idx[1], idx[2]], omega[:, idx[0], idx[1], idx[2]]
 

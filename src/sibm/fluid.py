@@ -7,17 +7,27 @@ scheme integrates it exactly over a step with the force held constant. The k = 0
 τ₀ = ∞ and ξ₀ = 0; every coefficient below is written as a function of the rate 1/τ_k that
 stays finite there and takes its exact limit (û₀ += Δt f̂₀/ρ, no noise).
 
-Thermal noise is drawn as real white noise in Fourier space (:func:`sibm.grid.hermitian_white_noise`):
+Thermal noise is drawn as projected real white noise in Fourier space
+(:func:`sibm.grid.divergence_free_white_noise`, two scalar draws per mode instead of three):
 with it, σ_kĜ_k of (3.53) and c₂Ĝ_k of (3.58) are the same expression on and off 𝒦 (see
 ``docs/fluid.md``). The Gaussian in the c₂ term is drawn independently of the one in Ξ̂.
 """
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm.grid import Grid, gradient_symbol, inverse_s2, laplacian_rate, project_divergence_free
+from sibm.grid import (
+    Grid,
+    divergence_free_white_noise,
+    gradient_symbol,
+    inverse_s2,
+    laplacian_rate,
+    project_divergence_free,
+    transverse_basis,
+)
 
 
 class FluidCoefficients(NamedTuple):
@@ -32,6 +42,7 @@ class FluidCoefficients(NamedTuple):
     noise_independent: jnp.ndarray  # multiplies a fresh Ŵ′ to give c₂,k Ĝ′_k, (3.60)
     s: tuple  # s_k = sin(2πk/N), D̂_k = (i/h) s_k, (3.45)
     inv_s2: jnp.ndarray  # 1/|s_k|², 0 on 𝒦
+    noise_basis: tuple  # (e₁, e₂, e₃) of :func:`sibm.grid.transverse_basis`
 
 
 def _one_minus_exp_over(y):
@@ -105,27 +116,43 @@ def fluid_coefficients(grid: Grid, rho: float, mu: float, kT: float, dt: float) 
         noise_independent=as_array(noise_independent),
         s=s,
         inv_s2=as_array(inverse_s2(grid)),
+        noise_basis=tuple(as_array(e) for e in transverse_basis(grid)),
     )
+
+
+def draw_noise(coeffs: FluidCoefficients, key, grid: Grid):
+    """The two independent divergence-free white noises (Ŵ, Ŵ′) of one step."""
+    key_xi, key_independent = jax.random.split(key)
+    return (
+        divergence_free_white_noise(key_xi, grid, coeffs.noise_basis),
+        divergence_free_white_noise(key_independent, grid, coeffs.noise_basis),
+    )
+
+
+def equilibrium_velocity(coeffs: FluidCoefficients, key, grid: Grid, rho: float, kT: float):
+    """A draw of û from the stationary law of (3.50) with no force: divergence-free, Gaussian,
+    ⟨|û_k|²⟩ = 2k_BT/(ρL³) off 𝒦 and 3k_BT/(ρL³) on 𝒦 (4.6), and û₀ = 0. Starting here skips
+    the equilibration of the fluid."""
+    w = divergence_free_white_noise(key, grid, coeffs.noise_basis)
+    return (np.sqrt(kT / (rho * grid.volume)) * w).at[:, 0, 0, 0].set(0.0)
 
 
 def fluid_step(coeffs: FluidCoefficients, u_hat, f_hat, noise=None):
     """One step of (3.52) and the integrated velocity (3.58)–(3.59).
 
     ``u_hat`` is divergence-free, ``f_hat`` the Fourier transform of the (non-thermal) force density
-    held constant over the step, ``noise`` a pair (Ŵ, Ŵ′) of independent draws of
-    :func:`sibm.grid.hermitian_white_noise` or ``None`` for a deterministic step.
-    Returns (û^{n+1}, Ω̂^n).
+    held constant over the step, ``noise`` the pair (Ŵ, Ŵ′) of :func:`draw_noise` (already
+    projected) or ``None`` for a deterministic step. Returns (û^{n+1}, Ω̂^n).
     """
     c = coeffs
-    velocity_forcing = c.force_to_velocity * f_hat
-    displacement_forcing = c.force_to_displacement * f_hat
+    f_projected = project_divergence_free(f_hat, c.s, c.inv_s2)
+    u_next = c.decay * u_hat + c.force_to_velocity * f_projected
+    omega = c.velocity_to_displacement * u_hat + c.force_to_displacement * f_projected
     if noise is not None:
         w, w_independent = noise
-        xi = c.noise_velocity * w  # Ξ̂ⁿ before projection
-        velocity_forcing = velocity_forcing + xi
-        displacement_forcing = displacement_forcing + c.noise_correlated * xi + c.noise_independent * w_independent
-    u_next = c.decay * u_hat + project_divergence_free(velocity_forcing, c.s, c.inv_s2)
-    omega = c.velocity_to_displacement * u_hat + project_divergence_free(displacement_forcing, c.s, c.inv_s2)
+        xi = c.noise_velocity * w  # P⊥ Ξ̂ⁿ
+        u_next = u_next + xi
+        omega = omega + c.noise_correlated * xi + c.noise_independent * w_independent
     return u_next, omega
 
 

@@ -47,24 +47,33 @@ class Grid:
 
 
 def wavenumber_indices(grid: Grid):
-    """Integer indices (k₁, k₂, k₃) of the stored half spectrum, shaped to broadcast."""
+    """Integer indices (k₁, k₂, k₃) of the stored half spectrum, 0 ≤ k_α < N, shaped to broadcast."""
     N = grid.N
     k_full = np.arange(N)
     k_half = np.arange(N // 2 + 1)
     return (k_full[:, None, None], k_full[None, :, None], k_half[None, None, :])
 
 
+def _signed(k, N):
+    """k as a signed wavenumber in [−N/2, N/2): makes every symbol exactly odd or even under k → N − k."""
+    return np.where(k < N // 2, k, k - N)
+
+
 def gradient_symbol(grid: Grid):
     """The real vector s_k = sin(2πk/N) with D̂_k = (i/h) s_k, eq. (3.45), as three
-    broadcastable NumPy arrays."""
-    return tuple(np.sin(2.0 * np.pi * k / grid.N) for k in wavenumber_indices(grid))
+    broadcastable NumPy arrays (exactly 0 at k_α = 0 and N/2, exactly odd in k)."""
+    N = grid.N
+    out = []
+    for k in wavenumber_indices(grid):
+        s = np.sin(2.0 * np.pi * _signed(k, N) / N)
+        out.append(np.where((k == 0) | (k == N // 2), 0.0, s))
+    return tuple(out)
 
 
 def laplacian_rate(grid: Grid, kinematic_viscosity: float) -> np.ndarray:
     """1/τ_k = (4μ/(ρh²)) Σ_α sin²(πk_α/N), eq. (3.46), on the half spectrum (0 at k = 0)."""
-    k1, k2, k3 = wavenumber_indices(grid)
     N = grid.N
-    s2 = np.sin(np.pi * k1 / N) ** 2 + np.sin(np.pi * k2 / N) ** 2 + np.sin(np.pi * k3 / N) ** 2
+    s2 = sum(np.sin(np.pi * _signed(k, N) / N) ** 2 for k in wavenumber_indices(grid))
     return 4.0 * kinematic_viscosity / grid.h**2 * s2
 
 
@@ -133,7 +142,7 @@ def inverse_s2(grid: Grid) -> np.ndarray:
     return out
 
 
-def hermitian_white_noise(key, grid: Grid, leading_shape=(3,)):
+def hermitian_white_noise(key, grid: Grid, leading_shape=()):
     """Fourier coefficients of real white noise: the half spectrum of Ŵ = N^{3/2} × (3.41) of a
     field of independent standard normals.
 
@@ -150,3 +159,47 @@ def hermitian_white_noise(key, grid: Grid, leading_shape=(3,)):
     reflected = jnp.roll(jnp.flip(planes, axis=(-3, -2)), 1, axis=(-3, -2))
     symmetric = (planes + jnp.conj(reflected)) * np.sqrt(0.5)
     return w.at[..., :: grid.N // 2].set(symmetric)
+
+
+def transverse_basis(grid: Grid):
+    """Real orthonormal vectors (e₁, e₂) spanning the plane ⊥ s_k of every stored mode, and e₃
+    completing them on 𝒦 (zero off 𝒦); each of shape (3, N, N, N//2 + 1).
+
+    The vectors are built from P⊥_k applied to coordinate axes chosen by |s_k|, so they are even
+    in k (e(N−k) = e(k)) and a Hermitian amplitude times them is again Hermitian. On 𝒦 they are the
+    coordinate axes.
+    """
+    s = np.stack(np.broadcast_arrays(*gradient_symbol(grid)))  # (3, N, N, N/2+1)
+    s_sq = np.sum(s**2, axis=0)
+    on_K = in_K(grid)
+    unit_s = np.where(on_K, 0.0, s / np.sqrt(np.where(on_K, 1.0, s_sq)))
+    order = np.argsort(np.abs(s), axis=0, kind="stable")  # axes least aligned with s first
+    axes = np.eye(3)
+
+    def project(v):
+        return v - unit_s * np.sum(unit_s * v, axis=0)
+
+    a = axes[order[0]].transpose(3, 0, 1, 2)
+    e1 = project(a)
+    e1 /= np.linalg.norm(e1, axis=0)
+    b = axes[order[1]].transpose(3, 0, 1, 2)
+    e2 = project(b)
+    e2 -= e1 * np.sum(e1 * e2, axis=0)
+    e2 /= np.linalg.norm(e2, axis=0)
+    e3 = np.where(on_K, axes[order[2]].transpose(3, 0, 1, 2), 0.0)
+    return e1, e2, e3
+
+
+def divergence_free_white_noise(key, grid: Grid, basis):
+    """A draw with the law of P⊥_k Ŵ_k for the Hermitian white noise Ŵ of
+    :func:`hermitian_white_noise` with three components, from two scalar draws: Σ_i e_i (e_i·Ŵ)
+    with (e_i·Ŵ) independent scalar white noises. ``basis`` is :func:`transverse_basis`.
+
+    On 𝒦 (P⊥ = I) the third component is added from eight extra real normals.
+    """
+    e1, e2, e3 = basis
+    key_plane, key_K = jax.random.split(key)
+    w = hermitian_white_noise(key_plane, grid, (2,))
+    K_index = np.nonzero(in_K(grid))
+    w3 = jnp.zeros(grid.spectral_shape).at[K_index].set(jax.random.normal(key_K, (len(K_index[0]),)))
+    return e1 * w[0] + e2 * w[1] + e3 * w3

@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 
 from sibm.coupling import interpolate, make_stencil, spread
-from sibm.fluid import FluidCoefficients, fluid_step
-from sibm.grid import Grid, hermitian_white_noise, to_physical, to_spectral
+from sibm.fluid import FluidCoefficients, draw_noise, fluid_step
+from sibm.grid import Grid, to_physical, to_spectral
 
 
 class State(NamedTuple):
@@ -55,9 +55,11 @@ class Setup:
     force: Optional[Callable] = None
 
 
-def initial_state(grid: Grid, X) -> State:
-    """Fluid at rest with the immersed points at ``X`` (M, 3)."""
-    u_hat = jnp.zeros((3,) + grid.spectral_shape, dtype=jnp.complex128)
+def initial_state(grid: Grid, X, u_hat=None) -> State:
+    """The immersed points at ``X`` (M, 3) in a fluid at rest, or with velocity ``u_hat``
+    (for instance :func:`sibm.fluid.equilibrium_velocity`)."""
+    if u_hat is None:
+        u_hat = jnp.zeros((3,) + grid.spectral_shape, dtype=jnp.complex128)
     return State(u_hat, jnp.asarray(X, dtype=jnp.float64).reshape(-1, 3), jnp.asarray(0, dtype=jnp.int64))
 
 
@@ -81,10 +83,8 @@ def step(setup: Setup, model: Model, state: State, key) -> State:
     grid = setup.grid
     f, F, stencil = force_density(setup, model, state.X)
     f_hat = to_spectral(f, grid)
-    key_fluid, key_fluid_independent, key_points = jax.random.split(key, 3)
-    noise = None
-    if setup.thermal:
-        noise = (hermitian_white_noise(key_fluid, grid), hermitian_white_noise(key_fluid_independent, grid))
+    key_fluid, key_points = jax.random.split(key)
+    noise = draw_noise(model.fluid, key_fluid, grid) if setup.thermal else None
     u_next, omega_hat = fluid_step(model.fluid, state.u_hat, f_hat, noise)
     omega = to_physical(omega_hat, grid)
     mobility = model.slip_mobility[:, None]

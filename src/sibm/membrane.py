@@ -1,0 +1,116 @@
+"""Discrete membrane energies, eqs. (2.4)–(2.10), as pure functions of the vertex positions X (V, 3).
+
+Forces are minus the exact gradient of the discrete energy, eq. (3.3), taken by automatic
+differentiation (:func:`forces`). The discretizations and their convergence are documented in
+``docs/membrane.md``.
+"""
+
+from typing import Callable, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+
+from sibm.mesh import Mesh, face_area_vectors, face_areas
+
+
+def edge_dihedral_angles(X, mesh: Mesh):
+    """Signed exterior dihedral angle θ_e at every edge, positive where the surface is convex:
+    the angle between the outward normals of the two faces sharing the edge."""
+    X = jnp.asarray(X)
+    area_vectors = face_area_vectors(X, mesh)
+    n = area_vectors / jnp.linalg.norm(area_vectors, axis=-1, keepdims=True)
+    n1, n2 = n[mesh.edge_faces[:, 0]], n[mesh.edge_faces[:, 1]]
+    e = X[mesh.edges[:, 1]] - X[mesh.edges[:, 0]]
+    e_unit = e / jnp.linalg.norm(e, axis=-1, keepdims=True)
+    # face 0 of the edge traverses i→j; for a convex edge n1 × n2 points along i→j
+    return jnp.arctan2(jnp.einsum("ei,ei->e", jnp.cross(n1, n2), e_unit), jnp.einsum("ei,ei->e", n1, n2))
+
+
+def integrated_mean_curvature(X, mesh: Mesh):
+    """M_i = ¼ Σ_{edges e ∋ i} ℓ_e θ_e (Jülicher), the integral of the mean curvature (c₁ + c₂)/2
+    over the barycentric cell of vertex i, shape (V,)."""
+    X = jnp.asarray(X)
+    lengths = jnp.linalg.norm(X[mesh.edges[:, 1]] - X[mesh.edges[:, 0]], axis=-1)
+    quarter = 0.25 * lengths * edge_dihedral_angles(X, mesh)
+    return jnp.zeros(X.shape[0]).at[mesh.edges].add(jnp.stack([quarter, quarter], axis=1))
+
+
+def bending_energy(X, mesh: Mesh, kappa_b):
+    """Helfrich energy (2.4), (κ_b/2) ∫ H² dA with H = c₁ + c₂, discretized after Jülicher as
+    (κ_b/2) Σ_i (2 M_i / A_i)² A_i = 2 κ_b Σ_i M_i² / A_i with barycentric vertex areas A_i."""
+    M = integrated_mean_curvature(X, mesh)
+    third = jnp.repeat(face_areas(X, mesh)[:, None] / 3.0, 3, axis=1)
+    A = jnp.zeros(M.shape).at[mesh.faces].add(third)
+    return 2.0 * kappa_b * jnp.sum(M**2 / A)
+
+
+def tension_energy(X, mesh: Mesh, sigma):
+    """Surface tension energy (2.5), σ × total area."""
+    return sigma * jnp.sum(face_areas(X, mesh))
+
+
+class Reference(NamedTuple):
+    """Reference (stress-free) geometry of each triangle, from a configuration Z."""
+
+    metric_inverse: jnp.ndarray  # (F, 2, 2) G₀⁻¹ of eq. (2.8) in edge coordinates
+    area: jnp.ndarray  # (F,) A₀ = ½ (det G₀)^½
+
+
+def _edge_matrix(X, mesh: Mesh):
+    """∂X/∂q for the linear triangle with q the barycentric edge coordinates: (F, 3, 2)."""
+    X = jnp.asarray(X)
+    f = mesh.faces
+    return jnp.stack([X[f[:, 1]] - X[f[:, 0]], X[f[:, 2]] - X[f[:, 0]]], axis=-1)
+
+
+def _metric(X, mesh: Mesh):
+    D = _edge_matrix(X, mesh)
+    return jnp.einsum("fia,fib->fab", D, D)  # G = (∂X/∂q)ᵀ(∂X/∂q), eq. (2.7)
+
+
+def reference_geometry(Z, mesh: Mesh) -> Reference:
+    """The :class:`Reference` of configuration ``Z``."""
+    G0 = _metric(Z, mesh)
+    return Reference(jnp.linalg.inv(G0), 0.5 * jnp.sqrt(jnp.linalg.det(G0)))
+
+
+def area_energy(X, mesh: Mesh, sigma, reference: Reference, m):
+    """Generalized area energy (2.6), σ Σ_f |(A_f − A₀,f)/A₀,f|^m A₀,f, with exponent m ≥ 1."""
+    A = face_areas(X, mesh)
+    return sigma * jnp.sum(jnp.abs((A - reference.area) / reference.area) ** m * reference.area)
+
+
+def shear_stretch_invariant(X, mesh: Mesh, reference: Reference):
+    """tr(G G₀⁻¹)(det G / det G₀)^{−½} − 2 per triangle, the integrand of (2.9); equals
+    (λ₁² + λ₂²)/(λ₁λ₂) − 2 of (2.10). Uses (det G)^½ = 2A."""
+    trace = jnp.einsum("fab,fba->f", _metric(X, mesh), reference.metric_inverse)
+    return trace * reference.area / face_areas(X, mesh) - 2.0
+
+
+def shear_energy(X, mesh: Mesh, kappa_s, reference: Reference):
+    """2-D neo-Hookean shear energy (2.9), (κ_s/2) Σ_f [tr(G G₀⁻¹)(det G/det G₀)^{−½} − 2] A₀,f.
+
+    The q-integral of (det G₀)^½ over a linear triangle is its reference area A₀ (PHYSICS-NOTES).
+    Small simple shear γ costs ½ κ_s γ² A₀: the shear modulus is κ_s.
+    """
+    return 0.5 * kappa_s * jnp.sum(shear_stretch_invariant(X, mesh, reference) * reference.area)
+
+
+def sum_energies(terms: Sequence[Callable]) -> Callable:
+    """The energy X ↦ Σ_t t(X) of a set of energy functions of the positions, eq. (2.16)/(3.37)."""
+    terms = tuple(terms)
+
+    def total(X):
+        return sum(term(X) for term in terms)
+
+    return total
+
+
+def forces(energy: Callable) -> Callable:
+    """X ↦ F = −∇_X Ẽ(X), eq. (3.3), exact by automatic differentiation."""
+    gradient = jax.grad(energy)
+
+    def force(X):
+        return -gradient(X)
+
+    return force

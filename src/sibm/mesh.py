@@ -1,0 +1,193 @@
+"""Triangulated closed surfaces: the icosphere, triangle and vertex geometry, enclosed volume,
+and mesh-quality measures usable as run-time diagnostics.
+
+Topology (faces, edges) is NumPy integer data fixed for a run; geometry functions are pure JAX
+functions of the vertex positions ``X`` of shape (V, 3), so they can be differentiated and jitted.
+Faces are oriented counter-clockwise seen from outside, so face normals point outward.
+"""
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+
+class Mesh(NamedTuple):
+    """Topology of a closed oriented triangle mesh (a pytree of integer arrays)."""
+
+    faces: np.ndarray  # (F, 3) vertex indices, counter-clockwise from outside
+    edges: np.ndarray  # (E, 2) vertex indices (i, j), i < j
+    edge_faces: np.ndarray  # (E, 2) the two faces sharing each edge: the one holding i→j first
+
+    @property
+    def n_vertices(self) -> int:
+        return int(np.max(self.faces)) + 1
+
+
+def mesh_from_faces(faces) -> Mesh:
+    """Build edges and edge–face adjacency; raises if the surface is not closed and oriented."""
+    faces = np.asarray(faces, dtype=np.int64)
+    directed = {}
+    for f, (a, b, c) in enumerate(faces):
+        for i, j in ((a, b), (b, c), (c, a)):
+            if (i, j) in directed:
+                raise ValueError(f"edge {i}->{j} appears twice: faces are not consistently oriented")
+            directed[(i, j)] = f
+    edges, edge_faces = [], []
+    for (i, j), f in directed.items():
+        if i < j:
+            if (j, i) not in directed:
+                raise ValueError(f"edge {i}-{j} has one face: the surface is not closed")
+            edges.append((i, j))
+            edge_faces.append((f, directed[(j, i)]))
+    if len(edges) * 2 != len(directed):
+        raise ValueError("the surface is not closed")
+    return Mesh(faces, np.array(edges, dtype=np.int64), np.array(edge_faces, dtype=np.int64))
+
+
+ICOSPHERE_VERTEX_COUNTS = {level: 10 * 4**level + 2 for level in range(7)}
+
+
+def icosphere(level: int):
+    """Vertices (on the unit sphere) and :class:`Mesh` of the icosahedron subdivided ``level`` times:
+    12, 42, 162, 642, 2562, 10242, 40962 vertices for levels 0–6."""
+    if not isinstance(level, (int, np.integer)) or level < 0:
+        raise ValueError(f"subdivision level {level!r}: must be a non-negative integer")
+    t = (1.0 + 5.0**0.5) / 2.0
+    vertices = [(-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t),
+                (0, -1, -t), (0, 1, -t), (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1)]
+    faces = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4),
+             (11, 10, 2), (10, 7, 6), (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8),
+             (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10), (8, 6, 7), (9, 8, 1)]
+    V = [np.array(v, dtype=float) / np.linalg.norm(v) for v in vertices]
+    F = np.array(faces)
+    for _ in range(level):
+        midpoint = {}
+
+        def middle(i, j):
+            key = (min(i, j), max(i, j))
+            if key not in midpoint:
+                m = V[i] + V[j]
+                V.append(m / np.linalg.norm(m))
+                midpoint[key] = len(V) - 1
+            return midpoint[key]
+
+        new = []
+        for a, b, c in F:
+            ab, bc, ca = middle(a, b), middle(b, c), middle(c, a)
+            new += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+        F = np.array(new)
+    return np.array(V), mesh_from_faces(F)
+
+
+def _face_vertices(X, mesh: Mesh):
+    X = jnp.asarray(X)
+    f = mesh.faces
+    return X[f[:, 0]], X[f[:, 1]], X[f[:, 2]]
+
+
+def face_area_vectors(X, mesh: Mesh):
+    """½ (x₁ − x₀) × (x₂ − x₀) per face: outward normal times area, shape (F, 3)."""
+    x0, x1, x2 = _face_vertices(X, mesh)
+    return 0.5 * jnp.cross(x1 - x0, x2 - x0)
+
+
+def face_areas(X, mesh: Mesh):
+    """Triangle areas, shape (F,)."""
+    return jnp.linalg.norm(face_area_vectors(X, mesh), axis=-1)
+
+
+def face_normals(X, mesh: Mesh):
+    """Outward unit normals of the triangles, shape (F, 3)."""
+    a = face_area_vectors(X, mesh)
+    return a / jnp.linalg.norm(a, axis=-1, keepdims=True)
+
+
+def vertex_areas(X, mesh: Mesh):
+    """Barycentric vertex areas: one third of the area of every incident triangle, shape (V,).
+    They sum to the total area."""
+    third = jnp.repeat(face_areas(X, mesh)[:, None] / 3.0, 3, axis=1)
+    return jnp.zeros(X.shape[0]).at[mesh.faces].add(third)
+
+
+def mixed_voronoi_areas(X, mesh: Mesh):
+    """Mixed Voronoi vertex areas (Meyer, Desbrun, Schröder & Barr 2003), shape (V,): the
+    circumcentric Voronoi cell inside non-obtuse triangles; half the triangle for the vertex at an
+    obtuse angle and a quarter for the other two. They sum to the total area and are the areas
+    for which the area gradient −∂A/∂x_i equals 2 H_mean n A_i on smooth surfaces."""
+    X = jnp.asarray(X)
+    f = mesh.faces
+    angles = triangle_angles(X, mesh)  # at vertex 0, 1, 2
+    areas = face_areas(X, mesh)
+    cot = 1.0 / jnp.tan(angles)
+    p = [X[f[:, i]] for i in range(3)]
+    contributions = []
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        # Voronoi part of vertex i: (|x_i − x_k|² cot θ_j + |x_i − x_j|² cot θ_k)/8
+        voronoi = (jnp.sum((p[i] - p[k]) ** 2, axis=-1) * cot[:, j] + jnp.sum((p[i] - p[j]) ** 2, axis=-1) * cot[:, k]) / 8.0
+        obtuse_here = angles[:, i] > jnp.pi / 2
+        obtuse_elsewhere = jnp.any(angles > jnp.pi / 2, axis=-1) & ~obtuse_here
+        contributions.append(jnp.where(obtuse_here, areas / 2, jnp.where(obtuse_elsewhere, areas / 4, voronoi)))
+    return jnp.zeros(X.shape[0]).at[f].add(jnp.stack(contributions, axis=1))
+
+
+def vertex_normals(X, mesh: Mesh):
+    """Unit normals at the vertices: the normalized sum of incident area vectors, shape (V, 3)."""
+    a = face_area_vectors(X, mesh)
+    summed = jnp.zeros((X.shape[0], 3)).at[mesh.faces].add(jnp.repeat(a[:, None, :], 3, axis=1))
+    return summed / jnp.linalg.norm(summed, axis=-1, keepdims=True)
+
+
+def enclosed_volume(X, mesh: Mesh):
+    """Signed volume Σ_f x₀·(x₁ × x₂)/6 (divergence theorem), positive for outward faces."""
+    x0, x1, x2 = _face_vertices(X, mesh)
+    return jnp.sum(jnp.einsum("fi,fi->f", x0, jnp.cross(x1, x2))) / 6.0
+
+
+def total_area(X, mesh: Mesh):
+    return jnp.sum(face_areas(X, mesh))
+
+
+def triangle_angles(X, mesh: Mesh):
+    """Interior angles of every triangle in radians, shape (F, 3) (angle at vertex 0, 1, 2)."""
+    x0, x1, x2 = _face_vertices(X, mesh)
+
+    def angle(p, q, r):  # angle at p
+        u, v = q - p, r - p
+        return jnp.arctan2(jnp.linalg.norm(jnp.cross(u, v), axis=-1), jnp.einsum("fi,fi->f", u, v))
+
+    return jnp.stack([angle(x0, x1, x2), angle(x1, x2, x0), angle(x2, x0, x1)], axis=-1)
+
+
+def edge_lengths(X, mesh: Mesh):
+    X = jnp.asarray(X)
+    return jnp.linalg.norm(X[mesh.edges[:, 1]] - X[mesh.edges[:, 0]], axis=-1)
+
+
+class MeshQuality(NamedTuple):
+    smallest_angle_deg: float
+    edge_length_ratio: float  # longest / shortest edge
+    inverted_triangles: int
+
+
+def inverted_triangles(X, mesh: Mesh):
+    """Number of triangles whose outward normal points towards the vertex centroid (4.21).
+
+    This definition suits the star-shaped vesicles of the paper; a triangle folded over its
+    neighbours on a near-spherical membrane is caught by it.
+    """
+    x0, x1, x2 = _face_vertices(X, mesh)
+    center = jnp.mean(jnp.asarray(X), axis=0)
+    outward = jnp.einsum("fi,fi->f", face_area_vectors(X, mesh), (x0 + x1 + x2) / 3.0 - center)
+    return jnp.sum(outward <= 0.0)
+
+
+def mesh_quality(X, mesh: Mesh) -> MeshQuality:
+    """Run-time diagnostics of a deformed mesh."""
+    lengths = edge_lengths(X, mesh)
+    return MeshQuality(
+        float(jnp.degrees(jnp.min(triangle_angles(X, mesh)))),
+        float(jnp.max(lengths) / jnp.min(lengths)),
+        int(inverted_triangles(X, mesh)),
+    )

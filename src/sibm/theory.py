@@ -1,0 +1,37 @@
+"""Theoretical predictions for a spherical vesicle under surface tension, §4.3."""
+
+import numpy as np
+
+
+def sphere_radius(volume):
+    """R = (V / (4π/3))^{1/3}, eq. (4.15): the effective radius of a volume."""
+    return (np.asarray(volume) / (4.0 * np.pi / 3.0)) ** (1.0 / 3.0)
+
+
+def van_t_hoff_pressure(n_particles, kT, volume):
+    """p = k_BT N_p / V, eqs. (4.11)–(4.12): the ideal osmotic pressure of N_p solutes in V."""
+    return kT * np.asarray(n_particles) / np.asarray(volume)
+
+
+def tension_energy_of_volume(volume, sigma):
+    """E(V) = 4πσ (V / (4π/3))^{2/3}, eq. (4.16): tension energy of a sphere of volume V."""
+    return 4.0 * np.pi * sigma * sphere_radius(volume) ** 2
+
+
+def tension_energy_derivative(volume, sigma):
+    """E′(V) = 2σ/R, eq. (4.17): the elastic pressure of a spherical membrane under tension σ."""
+    return 2.0 * sigma / sphere_radius(volume)
+
+
+def equilibrium_radius(n_particles, kT, sigma):
+    """R = √(3 k_BT N_p / (8πσ)), eq. (4.19): van 't Hoff pressure balanced against 2σ/R."""
+    return np.sqrt(3.0 * kT * np.asarray(n_particles) / (8.0 * np.pi * sigma))
+
+
+def equilibrium_pressure(n_particles, kT, sigma):
+    """p = k_BT N_p / V at the equilibrium (4.19), eq. (4.20): (3/4π)(8πσ/3)^{3/2}(k_BT N_p)^{−1/2}.
+
+    Table 1's p_theory column is not this: it is k_BT N_p / V evaluated at the simulated radius
+    R_simulation (:func:`van_t_hoff_pressure`), which differs from (4.20) by up to 8% (docs/theory.md).
+    """
+    return 3.0 / (4.0 * np.pi) * (8.0 * np.pi * sigma / 3.0) ** 1.5 / np.sqrt(kT * np.asarray(n_particles))

@@ -1,0 +1,44 @@
+"""Standard errors of correlated series."""
+
+import numpy as np
+
+from sibm.statistics import integrated_autocorrelation_time, mean_stderr
+
+
+def _ar1(phi, n, seed):
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(size=n)
+    x = np.empty(n)
+    x[0] = noise[0] / np.sqrt(1 - phi**2)
+    for i in range(1, n):
+        x[i] = phi * x[i - 1] + noise[i]
+    return x
+
+
+def test_ar1_integrated_time():
+    """τ_int = (1 + φ)/(1 − φ) for AR(1); Sokal's estimate has relative error √(2(2M+1)/n)."""
+    phi, n = 0.9, 200_000
+    tau_exact = (1 + phi) / (1 - phi)
+    tau = integrated_autocorrelation_time(_ar1(phi, n, 0))
+    window = 5 * tau_exact
+    assert abs(tau - tau_exact) < 4 * tau_exact * np.sqrt(2 * (2 * window + 1) / n)
+
+
+def test_white_noise_stderr():
+    x = np.random.default_rng(1).normal(3.0, 2.0, size=50_000)
+    est = mean_stderr(x)
+    assert abs(est.tau_int - 1.0) < 0.1
+    assert abs(est.stderr - 2.0 / np.sqrt(50_000)) < 0.1 * 2.0 / np.sqrt(50_000)
+    assert abs(est.mean - 3.0) < 4 * est.stderr
+
+
+def test_stderr_covers_the_mean_of_correlated_series():
+    """Across independent AR(1) replicas the z-scores of the mean have unit spread."""
+    phi = 0.8
+    z = []
+    for seed in range(200):
+        est = mean_stderr(_ar1(phi, 4000, seed + 10))
+        z.append(est.mean / est.stderr)
+    z = np.array(z)
+    # the sample standard deviation of 200 unit normals is 1 ± 0.05
+    assert abs(z.std() - 1.0) < 4 * 0.05
