@@ -71,10 +71,10 @@ def main(argv=None):
     # Problem
     setup = Setup(grid=grid, dt=dt, kT=kT, kernel_width=grid.h)
     model = Model(fluid_coefficients(grid, DENSITY, VISCOSITY, kT, dt), jnp.asarray(slip_mobility))
-    key = jax.random.key(args.seed)
+    key, key_initial = jax.random.split(jax.random.key(args.seed))
     u0 = None
     if args.start == "equilibrium":
-        u0 = equilibrium_velocity(model.fluid, jax.random.fold_in(key, -1), grid, DENSITY, kT)
+        u0 = equilibrium_velocity(model.fluid, key_initial, grid, DENSITY, kT)
     state = initial_state(grid, X, u0)
 
     def observe(s):

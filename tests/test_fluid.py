@@ -251,3 +251,15 @@ def test_one_step_matches_exact_ou(one_step_samples, mode_index):
 def test_zero_mode_gets_no_noise(one_step_samples):
     c = _coeffs()
     assert float(c.noise_velocity[0, 0, 0]) == 0.0 and float(c.noise_independent[0, 0, 0]) == 0.0
+
+
+def test_complex_normal_moments():
+    from sibm.grid import complex_normal
+
+    n = 2**20
+    z = np.asarray(complex_normal(jax.random.key(9), (n,)))
+    for part in (z.real, z.imag):
+        assert abs(part.mean()) < 4 * np.sqrt(0.5 / n)
+        assert abs(part.var() - 0.5) < 4 * 0.5 * np.sqrt(2 / n)
+        assert abs(np.mean(part**4) / 0.25 - 3) < 4 * np.sqrt(96 / n)  # Gaussian kurtosis
+    assert abs(np.mean(z.real * z.imag)) < 4 * 0.5 / np.sqrt(n)

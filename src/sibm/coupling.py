@@ -59,11 +59,12 @@ def kernel_values(stencil: Stencil):
 
 
 def _scatter(stencil: Stencil, values, grid: Grid):
-    """Σ over points of per-point stencil values (M, w, w, w, 3) → field (3, N, N, N)."""
-    flat = jax.ops.segment_sum(
-        values.reshape(-1, 3), stencil.flat_index.reshape(-1), num_segments=grid.N**3
-    )
-    return flat.T.reshape((3,) + grid.physical_shape)
+    """Σ over points of per-point stencil values (M, w, w, w, 3) → field (3, N, N, N).
+
+    One scatter-add into the component-first layout, so the N³ field is never transposed."""
+    components = jnp.moveaxis(values, -1, 0).reshape(3, -1)
+    field = jnp.zeros((3, grid.N**3), dtype=values.dtype)
+    return field.at[:, stencil.flat_index.reshape(-1)].add(components).reshape((3,) + grid.physical_shape)
 
 
 def spread_values(stencil: Stencil, forces, kT):
@@ -94,6 +95,5 @@ def drift_field(stencil: Stencil, grid: Grid, kT):
 
 def interpolate(stencil: Stencil, field, grid: Grid):
     """U^{(k)} = Σ_m u_m δ_c(x_m − X^{(k)}) h³ of eqs. (3.28)–(3.29); ``field`` (3, N, N, N) → (M, 3)."""
-    flat = field.reshape(3, -1).T  # (N³, 3)
-    gathered = flat[stencil.flat_index]  # (M, w, w, w, 3)
-    return jnp.einsum("mijk,mijkc->mc", kernel_values(stencil), gathered) * grid.h**3
+    gathered = field.reshape(3, -1)[:, stencil.flat_index]  # (3, M, w, w, w)
+    return jnp.einsum("mijk,cmijk->mc", kernel_values(stencil), gathered) * grid.h**3
