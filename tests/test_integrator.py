@@ -40,7 +40,7 @@ def test_continuation_is_bit_for_bit():
 def test_net_force_drives_only_the_mean_flow_exactly():
     """A constant net force F on one point: û₀ grows by Δt F/(ρL³) per step, (3.52) at k = 0."""
     F = np.array([1.0, -2.0, 0.5])
-    force = lambda X, params: jnp.broadcast_to(params, X.shape)  # noqa: E731
+    force = lambda X, params, t: jnp.broadcast_to(params, X.shape)  # noqa: E731
     setup = _setup(force=force, thermal=False)
     model = _model(1)._replace(force_params=jnp.asarray(F))
     state = initial_state(GRID, np.array([[3.0, 7.0, 11.0]]))
@@ -52,7 +52,7 @@ def test_net_force_drives_only_the_mean_flow_exactly():
 def test_deterministic_slip_moves_points_by_mobility_times_force():
     """With no fluid response (all coefficients of the fluid zeroed) X moves by Δt F/γ."""
     F = np.array([0.3, 0.0, -0.1])
-    force = lambda X, params: jnp.broadcast_to(params, X.shape)  # noqa: E731
+    force = lambda X, params, t: jnp.broadcast_to(params, X.shape)  # noqa: E731
     model = _model(2, mobility=0.25)._replace(force_params=jnp.asarray(F))
     model = model._replace(fluid=model.fluid._replace(force_to_displacement=jnp.zeros_like(model.fluid.force_to_displacement)))
     X0 = np.array([[1.0, 2.0, 3.0], [20.0, 30.0, 39.0]])

@@ -94,6 +94,7 @@ def drift_field(stencil: Stencil, grid: Grid, kT):
 
 
 def interpolate(stencil: Stencil, field, grid: Grid):
-    """U^{(k)} = Σ_m u_m δ_c(x_m − X^{(k)}) h³ of eqs. (3.28)–(3.29); ``field`` (3, N, N, N) → (M, 3)."""
-    gathered = field.reshape(3, -1)[:, stencil.flat_index]  # (3, M, w, w, w)
+    """U^{(k)} = Σ_m u_m δ_c(x_m − X^{(k)}) h³ of eqs. (3.28)–(3.29); ``field`` (C, N, N, N) → (M, C)
+    (C = 3 for a velocity, 1 for the pressure of (4.23))."""
+    gathered = field.reshape(field.shape[0], -1)[:, stencil.flat_index]  # (C, M, w, w, w)
     return jnp.einsum("mijk,cmijk->mc", kernel_values(stencil), gathered) * grid.h**3

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from sibm.coupling import interpolate, make_stencil, spread
-from sibm.fluid import FluidCoefficients, draw_noise, fluid_step
+from sibm.fluid import FluidCoefficients, draw_noise, fluid_step, pressure_hat
 from sibm.grid import Grid, to_physical, to_spectral
 
 
@@ -43,7 +43,8 @@ class Model(NamedTuple):
 class Setup:
     """The static description of a step (hashable; changing it recompiles).
 
-    ``force(X, force_params) -> F`` gives the Lagrangian forces −∇Ẽ, or ``None`` for free points.
+    ``force(X, force_params, t) -> F`` gives the Lagrangian forces −∇Ẽ at time t (for instance a
+    :class:`sibm.model.System`), or ``None`` for free points.
     ``thermal`` switches the fluid noise, the Lagrangian noise and the drift field together.
     """
 
@@ -63,25 +64,32 @@ def initial_state(grid: Grid, X, u_hat=None) -> State:
     return State(u_hat, jnp.asarray(X, dtype=jnp.float64).reshape(-1, 3), jnp.asarray(0, dtype=jnp.int64))
 
 
-def forces(setup: Setup, model: Model, X):
-    """Fⁿ of (3.38), zero for free points."""
+def forces(setup: Setup, model: Model, X, t):
+    """Fⁿ of (3.38) at time t, zero for free points."""
     if setup.force is None:
         return jnp.zeros_like(X)
-    return setup.force(X, model.force_params)
+    return setup.force(X, model.force_params, t)
 
 
-def force_density(setup: Setup, model: Model, X):
+def force_density(setup: Setup, model: Model, X, t):
     """fⁿ = Λ Fⁿ + k_BT ∇_X·Λ of (3.34) on the grid, shape (3, N, N, N); also returns Fⁿ and the stencil."""
     stencil = make_stencil(X, setup.grid, setup.kernel_width)
-    F = forces(setup, model, X)
+    F = forces(setup, model, X, t)
     f = spread(stencil, F, setup.grid, setup.kT if setup.thermal else None)
     return f, F, stencil
+
+
+def pressure_field(setup: Setup, model: Model, state: State):
+    """The pressure p_m of (3.49) from the deterministic force density fⁿ, shape (N, N, N)."""
+    f, _, _ = force_density(setup, model, state.X, state.step * setup.dt)
+    p_hat = pressure_hat(model.fluid, to_spectral(f, setup.grid), setup.grid.h)
+    return to_physical(p_hat[None], setup.grid)[0]
 
 
 def step(setup: Setup, model: Model, state: State, key) -> State:
     """One SIBM step (3.55)–(3.62) with the key of this step."""
     grid = setup.grid
-    f, F, stencil = force_density(setup, model, state.X)
+    f, F, stencil = force_density(setup, model, state.X, state.step * setup.dt)
     f_hat = to_spectral(f, grid)
     key_fluid, key_points = jax.random.split(key)
     noise = draw_noise(model.fluid, key_fluid, grid) if setup.thermal else None

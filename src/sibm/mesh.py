@@ -191,3 +191,18 @@ def mesh_quality(X, mesh: Mesh) -> MeshQuality:
         float(jnp.max(lengths) / jnp.min(lengths)),
         int(inverted_triangles(X, mesh)),
     )
+
+
+def winding_number(points, X, mesh: Mesh):
+    """Generalized winding number of the closed mesh around each point, shape (P,): 1 inside,
+    0 outside (solid angles of the triangles, Van Oosterom & Strackee 1983, summed over 4π).
+    Costs O(P · F); used by run-time checks, not in the step."""
+    x0, x1, x2 = _face_vertices(X, mesh)
+    a = x0[None] - points[:, None]
+    b = x1[None] - points[:, None]
+    c = x2[None] - points[:, None]
+    la, lb, lc = (jnp.linalg.norm(v, axis=-1) for v in (a, b, c))
+    numerator = jnp.einsum("pfi,pfi->pf", a, jnp.cross(b, c))
+    dot = lambda u, v: jnp.einsum("pfi,pfi->pf", u, v)  # noqa: E731
+    denominator = la * lb * lc + dot(a, b) * lc + dot(a, c) * lb + dot(b, c) * la
+    return jnp.sum(2.0 * jnp.arctan2(numerator, denominator), axis=-1) / (4.0 * jnp.pi)

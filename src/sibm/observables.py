@@ -1,4 +1,5 @@
-"""Fluid observables: kinetic temperature (4.5) and modal temperatures (4.7).
+"""Observables: fluid temperature (4.5) and modal temperatures (4.7); wall pressure (4.9)–(4.10);
+enclosed volume, effective radius (4.15) and centroid (4.21) of the membrane; pressure jump (4.23).
 
 Temperature dof count. Eq. (4.3) counts 2(N³ − 8) + 3·8 = 2(N³ + 4) velocity degrees of freedom,
 including the three of the k = 0 mode. That mode has τ₀ = ∞ and ξ₀ = 0: the noise never drives
@@ -8,10 +9,14 @@ instead of (N³ + 4) k_B. The relative difference, 1.5/(N³ + 4), is 6e-6 at N =
 where the paper's count would bias the test of ⟨T⟩ = T.
 """
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sibm.coupling import interpolate, make_stencil
 from sibm.grid import Grid, half_spectrum_weights, in_K
+from sibm.mesh import Mesh, enclosed_volume
+from sibm.solutes import well_energy
 from sibm.units import BOLTZMANN
 
 
@@ -37,3 +42,35 @@ def modal_temperature(u_hat, grid: Grid, rho: float, k_B: float = BOLTZMANN):
     (d_k = 3 on 𝒦, 2 off). Average it over time to get T_k. The k = 0 entry is always 0."""
     dof = jnp.asarray(modal_dof(grid))
     return rho * grid.volume * jnp.sum(jnp.abs(u_hat) ** 2, axis=0) / (dof * k_B)
+
+
+def wall_pressure(X_solutes, center, R, strength, c):
+    """p_wall = (4πR²)⁻¹ Σ_k −F^{(k)}·n̂^{(k)}, eqs. (4.9)–(4.10), with F^{(k)} the force of the
+    well (4.8) on solute k and n̂^{(k)} its unit radial vector from the well's center."""
+    F = -jax.grad(well_energy)(X_solutes, center, R, strength, c)
+    rel = X_solutes - center
+    n = rel / jnp.linalg.norm(rel, axis=-1, keepdims=True)
+    return jnp.sum(-F * n) / (4.0 * jnp.pi * R**2)
+
+
+def membrane_volume(X_membrane, mesh: Mesh):
+    """Volume enclosed by the triangulated membrane (divergence theorem)."""
+    return enclosed_volume(X_membrane, mesh)
+
+
+def effective_radius(volume):
+    """Radius of the sphere of the same volume, eq. (4.15)."""
+    return (volume / (4.0 * jnp.pi / 3.0)) ** (1.0 / 3.0)
+
+
+def centroid(X_membrane):
+    """X_in = N_v⁻¹ Σ_ℓ X_memb^{(ℓ)}, eq. (4.21)."""
+    return jnp.mean(X_membrane, axis=0)
+
+
+def pressure_jump(pressure, X_in, grid: Grid, c):
+    """[p] = Γp(X_in) − Γp(X_out), X_out = X_in + (L/2)(e₁ + e₂ + e₃), eqs. (4.22)–(4.23);
+    ``pressure`` is the physical field (N, N, N)."""
+    points = jnp.stack([X_in, X_in + grid.L / 2.0])
+    p = interpolate(make_stencil(points, grid, c), pressure[None], grid)[:, 0]
+    return p[0] - p[1]

@@ -35,3 +35,21 @@ def equilibrium_pressure(n_particles, kT, sigma):
     R_simulation (:func:`van_t_hoff_pressure`), which differs from (4.20) by up to 8% (docs/theory.md).
     """
     return 3.0 / (4.0 * np.pi) * (8.0 * np.pi * sigma / 3.0) ** 1.5 / np.sqrt(kT * np.asarray(n_particles))
+
+
+def soft_well_wall_pressure(n_particles, kT, R, strength, c, samples: int = 200_001):
+    """⟨p_wall⟩ of (4.9) for N_p ideal solutes in equilibrium in the soft well (4.8).
+
+    With U(r) = λ φ((r − R)/c)/c inside the barrier top (r ≤ R) and ⟨−F·n̂⟩ = ⟨U′(r)⟩,
+    integration by parts gives
+        ⟨p_wall⟩ = N_p k_BT [∫₀ᴿ e^{−U/k_BT} 2r dr − R² e^{−U(R)/k_BT}] / (4πR² ∫₀ᴿ e^{−U/k_BT} r² dr),
+    which is N_p k_BT / (4πR³/3) for a hard wall at R. For a soft wall both the accessible volume
+    and the radius at which the force acts shrink, so this is the van 't Hoff value to compare with.
+    """
+    from sibm.kernel import phi
+
+    r = np.linspace(0.0, R, samples)
+    boltzmann = np.exp(-strength * np.asarray(phi((r - R) / c)) / c / kT)
+    numerator = np.trapezoid(boltzmann * 2 * r, r) - R**2 * boltzmann[-1]
+    denominator = 4 * np.pi * R**2 * np.trapezoid(boltzmann * r**2, r)
+    return kT * np.asarray(n_particles) * numerator / denominator

@@ -1,0 +1,165 @@
+"""Solute particles: the solute–membrane potential Θ (3.9), (3.11), dimer springs Ψ (3.12), the
+spherically symmetric well (4.8), and a cell list that makes Θ cost O(N_p + N_v) (§3.3).
+
+All energies are pure functions of positions; forces are −∇ by automatic differentiation, so
+(3.13)–(3.16) hold exactly and Newton's third law for Θ is automatic.
+"""
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from sibm.kernel import phi
+
+
+def minimum_image(d, L):
+    """Displacements wrapped into [−L/2, L/2) per component (periodic box of side L)."""
+    return d - L * jnp.round(d / L)
+
+
+def theta(R, c):
+    """Θ(R)/λ = φ(R/c)/c, eq. (3.11): the solute–vertex potential per unit λ, support R < 2c."""
+    return phi(R / c) / c
+
+
+def _pair_distance(d):
+    """|d| with a gradient that stays finite at d = 0 (where Θ′ = 0 anyway)."""
+    sq = jnp.sum(d**2, axis=-1)
+    safe = jnp.where(sq > 0, sq, 1.0)
+    return jnp.where(sq > 0, jnp.sqrt(safe), 0.0)
+
+
+def wall_energy_all_pairs(X_membrane, X_solutes, strength, c, L):
+    """Σ_ℓ Σ_k λΔq Θ(|X_k − X_ℓ|)/λ of (3.9) over every pair, O(N_p N_v); ``strength`` = λΔq."""
+    d = minimum_image(X_solutes[:, None, :] - X_membrane[None, :, :], L)
+    return strength * jnp.sum(theta(_pair_distance(d), c))
+
+
+@dataclass(frozen=True)
+class CellGrid:
+    """A periodic lattice of cubic cells of width ≥ 2c (the support of Θ) over the box, §3.3.
+
+    ``capacity`` is the most membrane vertices a cell may hold; :func:`cell_overflow` tells when a
+    configuration exceeds it.
+    """
+
+    L: float
+    cells_per_side: int
+    capacity: int
+
+    @property
+    def width(self) -> float:
+        return self.L / self.cells_per_side
+
+
+def make_cell_grid(X_membrane, c, L, margin: float = 2.0) -> CellGrid | None:
+    """Cells of width ≥ 2c with room for ``margin`` × the largest occupancy of ``X_membrane``;
+    ``None`` when the box holds fewer than 3 cells per side (all pairs are then as cheap)."""
+    n = int(math.floor(L / (2.0 * c)))
+    if n < 3:
+        return None
+    probe = CellGrid(float(L), n, 1)
+    counts = np.bincount(np.asarray(_cell_index(jnp.asarray(X_membrane), probe)), minlength=n**3)
+    return CellGrid(float(L), n, int(math.ceil(margin * max(1, counts.max()))))
+
+
+def _cell_coordinates(X, cells: CellGrid):
+    n = cells.cells_per_side
+    return jnp.clip(jnp.floor(jnp.mod(X, cells.L) / cells.width).astype(jnp.int32), 0, n - 1)
+
+
+def _cell_index(X, cells: CellGrid):
+    n = cells.cells_per_side
+    ijk = _cell_coordinates(X, cells)
+    return (ijk[..., 0] * n + ijk[..., 1]) * n + ijk[..., 2]
+
+
+class CellLookup(NamedTuple):
+    order: jnp.ndarray  # membrane vertices sorted by cell
+    start: jnp.ndarray  # (n³,) first sorted position of each cell
+    count: jnp.ndarray  # (n³,) vertices in each cell
+
+
+def build_cells(X_membrane, cells: CellGrid) -> CellLookup:
+    """Sort the membrane vertices into cells: O(N_v log N_v)."""
+    index = _cell_index(X_membrane, cells)
+    order = jnp.argsort(index)
+    sorted_index = index[order]
+    all_cells = jnp.arange(cells.cells_per_side**3)
+    start = jnp.searchsorted(sorted_index, all_cells, side="left")
+    end = jnp.searchsorted(sorted_index, all_cells, side="right")
+    return CellLookup(order, start, end - start)
+
+
+def cell_overflow(X_membrane, cells: CellGrid):
+    """True when some cell holds more vertices than ``cells.capacity`` (forces would be wrong)."""
+    return jnp.max(build_cells(X_membrane, cells).count) > cells.capacity
+
+
+_NEIGHBOUR_OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
+
+
+def wall_energy_cells(X_membrane, X_solutes, strength, c, cells: CellGrid):
+    """The same energy as :func:`wall_energy_all_pairs`, visiting for each solute only the vertices
+    in its own and the 26 neighbouring cells: O(N_p · 27 · capacity + N_v log N_v)."""
+    lookup = build_cells(X_membrane, cells)
+    n = cells.cells_per_side
+    home = _cell_coordinates(X_solutes, cells)  # (N_p, 3)
+    neighbour = jnp.mod(home[:, None, :] + _NEIGHBOUR_OFFSETS[None], n)  # (N_p, 27, 3)
+    flat = (neighbour[..., 0] * n + neighbour[..., 1]) * n + neighbour[..., 2]
+    slot = jnp.arange(cells.capacity)
+    position = lookup.start[flat][..., None] + slot  # (N_p, 27, cap)
+    valid = slot < lookup.count[flat][..., None]
+    vertex = lookup.order[jnp.clip(position, 0, X_membrane.shape[0] - 1)]
+    d = minimum_image(X_solutes[:, None, None, :] - X_membrane[vertex], cells.L)
+    return strength * jnp.sum(jnp.where(valid, theta(_pair_distance(d), c), 0.0))
+
+
+def barrier_climbs(X_membrane, center, c, L, directions: int = 64, seed: int = 0):
+    """Per unit λΔq, the rise of Θ summed over the mesh as a solute moves radially from R − c to R
+    along ``directions`` random directions, R the radius of the vertex nearest in direction.
+    NumPy array of shape (directions,); computed once per run with all pairs."""
+    X = np.asarray(X_membrane, dtype=float)
+    rel = X - center
+    radius = np.linalg.norm(rel, axis=1)
+    u = np.random.default_rng(seed).normal(size=(directions, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    R = radius[np.argmax(u @ (rel / radius[:, None]).T, axis=1)][:, None]
+
+    def per_point(points):
+        d = minimum_image(jnp.asarray(points)[:, None, :] - jnp.asarray(X)[None], L)
+        return np.asarray(jnp.sum(theta(_pair_distance(d), c), axis=1))
+
+    return per_point(center + R * u) - per_point(center + (R - c) * u)
+
+
+def wall_strength_for_barrier(X_membrane, center, barrier, c, L, directions: int = 64, seed: int = 0):
+    """λΔq such that the mean of :func:`barrier_climbs` equals ``barrier`` (energy units): the
+    solute–membrane barrier of Fig. 1 and §4.2, given in k_BT by the user and computed on the mesh."""
+    climb = float(np.mean(barrier_climbs(X_membrane, center, c, L, directions, seed)))
+    if climb <= 0:
+        raise ValueError("the membrane gives no barrier between R − c and R: is the mesh too coarse for c?")
+    return barrier / climb
+
+
+def spring_energy(X_solutes, pairs, K, L):
+    """Σ_{(k,j)∈𝒟} ½ K |X_k − X_j|², eq. (3.12): zero-rest-length dimer springs; ``pairs`` (D, 2)."""
+    if pairs.shape[0] == 0:
+        return jnp.asarray(0.0)
+    d = minimum_image(X_solutes[pairs[:, 0]] - X_solutes[pairs[:, 1]], L)
+    return 0.5 * K * jnp.sum(d**2)
+
+
+def well_energy(X_solutes, center, R, strength, c):
+    """Spherically symmetric well (4.8): λ Σ_k φ_c(|X_k − center| − R) with φ_c(r) = φ(r/c)/c as in
+    (3.11); ``strength`` = λ. Not periodic: it confines to a ball, not to the box."""
+    r = _pair_distance(X_solutes - center)
+    return strength * jnp.sum(theta(r - R, c))
+
+
+def well_strength_for_barrier(barrier, c):
+    """λ of (4.8) with λ[φ_c(0) − φ_c(−c)] = barrier: φ(0) − φ(1) = ½ − ¼, so λ = 4c × barrier."""
+    return barrier * c / (phi(0.0) - phi(1.0))
