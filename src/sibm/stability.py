@@ -1,0 +1,89 @@
+"""Linear stability of the explicit SIBM step (3.52)–(3.62) for a configuration.
+
+The deterministic step S: (û, X) ↦ (û′, X′) is linearized exactly at (û = 0, X) by
+``jax.linearize`` (Hessian–vector products of the energy, spreading, the fluid's integrated
+response and interpolation all included). Two power iterations follow:
+
+- on J = ∂S: its spectral radius ρ(J). Rigid motions give eigenvalue 1; the step is linearly
+  stable when ρ ≤ 1 (to the iteration's tolerance) and a mode grows like ρⁿ otherwise.
+- on I − J: its largest eigenvalue modulus Δt μ_max, μ_max the fastest relaxation rate of the
+  configuration seen over one step. An explicit update of a relaxation at rate μ is stable for
+  μΔt < 2, so Δt_max ≈ 2/μ_max; μ depends on Δt through the fluid's response over a step, so the
+  estimate is iterated to a fixed point Δt = 2/μ_max(Δt).
+"""
+
+from dataclasses import replace
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sibm.fluid import fluid_coefficients
+from sibm.integrator import Model, Setup, State, step
+
+
+class StabilityEstimate(NamedTuple):
+    dt: float  # the time step examined
+    spectral_radius: float  # ρ(J) at dt
+    stable: bool  # ρ ≤ 1 + tolerance
+    fastest_rate: float  # μ_max at dt_max (1/ns)
+    dt_max: float  # largest stable Δt, 2/μ_max(Δt_max)
+
+
+def _linearized_step(setup: Setup, model: Model, X):
+    deterministic = replace(setup, thermal=False)
+    u0 = jnp.zeros((3,) + setup.grid.spectral_shape, dtype=jnp.complex128)
+    key = jax.random.key(0)
+
+    def S(u_hat, X):
+        s = step(deterministic, model, State(u_hat, X, jnp.asarray(0, dtype=jnp.int64)), key)
+        return s.u_hat, s.X
+
+    _, jvp = jax.linearize(S, u0, jnp.asarray(X))
+    return jax.jit(lambda v: jvp(*v)), (u0, jnp.asarray(X))
+
+
+def _norm(v):
+    return jnp.sqrt(sum(jnp.sum(jnp.abs(x) ** 2) for x in v))
+
+
+def _power_iteration(apply, template, iterations, seed, tail=20):
+    """Largest eigenvalue modulus of a linear map of pytrees (geometric mean of the last growths)."""
+    rng = np.random.default_rng(seed)
+    u0, X = template
+    v = (jnp.asarray(rng.normal(size=u0.shape) + 1j * rng.normal(size=u0.shape)) * 1e-3,
+         jnp.asarray(rng.normal(size=X.shape)))
+    v = tuple(x / _norm(v) for x in v)
+    logs = []
+    for _ in range(iterations):
+        w = apply(v)
+        growth = float(_norm(w))
+        if growth == 0.0:
+            return 0.0
+        logs.append(np.log(growth))
+        v = tuple(x / growth for x in w)
+    return float(np.exp(np.mean(logs[-tail:])))
+
+
+def estimate_stability(setup: Setup, model: Model, X, rho: float, mu: float, iterations: int = 150,
+                       tolerance: float = 1e-3, refinements: int = 3, seed: int = 0) -> StabilityEstimate:
+    """ρ(J) at ``setup.dt`` and the estimate Δt_max for the configuration ``X``.
+
+    ``rho`` and ``mu`` are the fluid's density and viscosity (the fluid coefficients are rebuilt
+    for each Δt tried). A fresh random start vector is used for each power iteration.
+    """
+    def at(dt):
+        s = replace(setup, dt=float(dt))
+        m = model._replace(fluid=fluid_coefficients(setup.grid, rho, mu, setup.kT, float(dt)))
+        return _linearized_step(s, m, X)
+
+    J, template = at(setup.dt)
+    radius = _power_iteration(J, template, iterations, seed)
+    dt_max, rate = setup.dt, np.inf
+    for _ in range(refinements):
+        J_try, template = at(dt_max)
+        one_minus_J = jax.jit(lambda v, J_try=J_try: tuple(a - b for a, b in zip(v, J_try(v))))
+        rate = _power_iteration(one_minus_J, template, iterations, seed + 1) / dt_max
+        dt_max = 2.0 / rate
+    return StabilityEstimate(float(setup.dt), radius, bool(radius <= 1.0 + tolerance), float(rate), float(dt_max))
