@@ -5,7 +5,10 @@ One step, from (ûⁿ, Xⁿ):
   2. fⁿ = Λ Fⁿ + k_BT ∇_X·Λ                             (3.27), (3.32)–(3.34)
   3. û^{n+1}, Ω̂ⁿ from the exponential integrator       (3.52)–(3.60)
   4. X^{n+1} = Xⁿ + Γ[Ωⁿ] + Δt Υ⁻¹ Fⁿ + √(2 k_BT Δt Υ⁻¹) 𝒩  (3.61)–(3.62)
-Υ is isotropic per point here (Υ⁻¹ = 1/γ_k; ``slip_mobility`` holds 1/γ_k, 0 for no slip).
+Υ⁻¹ is 1/γ_k per point (``slip_mobility``, 0 for no slip): isotropic, as in the paper, or for the
+membrane vertices normal-only, γ_k⁻¹ n_k n_kᵀ (§2), with n_k the area-weighted vertex normal.
+For that mobility the Itô drift k_BT ∇_X·Υ⁻¹ vanishes (docs/coupling.md), so the noise
+γ_k^{−½} n_k (n_k·𝒩) is all the fluctuation–dissipation balance needs.
 
 Random numbers: the key of step n is ``fold_in(key, n)``, so a run is reproducible from its seed
 and can be continued from any step bit for bit.
@@ -21,6 +24,9 @@ import jax.numpy as jnp
 from sibm.coupling import interpolate, make_stencil, spread
 from sibm.fluid import FluidCoefficients, draw_noise, fluid_step, pressure_hat
 from sibm.grid import Grid, to_physical, to_spectral
+from sibm.mesh import vertex_normals
+
+SLIP_MODELS = ("isotropic", "normal")
 
 
 class State(NamedTuple):
@@ -46,6 +52,8 @@ class Setup:
     ``force(X, force_params, t) -> F`` gives the Lagrangian forces −∇Ẽ at time t (for instance a
     :class:`sibm.model.System`), or ``None`` for free points.
     ``thermal`` switches the fluid noise, the Lagrangian noise and the drift field together.
+    ``slip`` is "isotropic" or "normal"; "normal" needs a ``force`` with a membrane (a
+    :class:`sibm.model.System`) and applies to its vertices, the solutes keeping isotropic slip.
     """
 
     grid: Grid
@@ -54,6 +62,13 @@ class Setup:
     kernel_width: float
     thermal: bool = True
     force: Optional[Callable] = None
+    slip: str = "isotropic"
+
+    def __post_init__(self):
+        if self.slip not in SLIP_MODELS:
+            raise ValueError(f"slip = {self.slip!r}: must be one of {SLIP_MODELS}")
+        if self.slip == "normal" and not getattr(self.force, "n_membrane", 0):
+            raise ValueError("slip = 'normal' needs a membrane (a sibm.model.System force with n_membrane > 0)")
 
 
 def initial_state(grid: Grid, X, u_hat=None) -> State:
@@ -96,11 +111,26 @@ def step(setup: Setup, model: Model, state: State, key) -> State:
     u_next, omega_hat = fluid_step(model.fluid, state.u_hat, f_hat, noise)
     omega = to_physical(omega_hat, grid)
     mobility = model.slip_mobility[:, None]
-    X_next = state.X + interpolate(stencil, omega, grid) + setup.dt * mobility * F
+    project = _slip_projection(setup, model, state.X)
+    X_next = state.X + interpolate(stencil, omega, grid) + setup.dt * mobility * project(F)
     if setup.thermal:
         normal = jax.random.normal(key_points, state.X.shape)
-        X_next = X_next + jnp.sqrt(2.0 * setup.kT * setup.dt * mobility) * normal
+        X_next = X_next + jnp.sqrt(2.0 * setup.kT * setup.dt * mobility) * project(normal)
     return State(u_next, X_next, state.step + 1)
+
+
+def _slip_projection(setup: Setup, model: Model, X):
+    """v ↦ v (isotropic slip) or, on the membrane vertices, v ↦ n (n·v) (normal slip)."""
+    if setup.slip == "isotropic":
+        return lambda v: v
+    n_membrane = setup.force.n_membrane
+    normals = vertex_normals(X[:n_membrane], model.force_params.mesh)
+
+    def project(v):
+        along = jnp.sum(normals * v[:n_membrane], axis=-1, keepdims=True)
+        return v.at[:n_membrane].set(normals * along)
+
+    return project
 
 
 def advance(setup: Setup, model: Model, state: State, key, n_steps: int) -> State:
