@@ -142,11 +142,12 @@ def advance(setup: Setup, model: Model, state: State, key, n_steps: int) -> Stat
     return jax.lax.fori_loop(0, n_steps, body, state)
 
 
-@partial(jax.jit, static_argnames=("setup", "n_records", "record_every", "observe", "accumulate"))
+@partial(jax.jit, static_argnames=("setup", "n_records", "record_every", "observe", "accumulate", "record_after"))
 def simulate(setup: Setup, model: Model, state: State, key, n_records: int, record_every: int,
-             observe: Callable, accumulate: Optional[Callable] = None):
+             observe: Callable, accumulate: Optional[Callable] = None, record_after: bool = False):
     """Record ``observe(state)`` at steps s₀, s₀ + k, …, s₀ + (n_records − 1)k (k = ``record_every``),
-    advancing k steps after each record, all on the device.
+    advancing k steps after each record, all on the device; with ``record_after`` the k steps come
+    first, so the records are at s₀ + k, …, s₀ + n_records k and the last is the final state.
 
     ``accumulate(state)``, if given, is summed over the same recorded states (for time averages
     of large fields, such as the modal temperatures). Returns (final state, records, sum or None).
@@ -155,10 +156,14 @@ def simulate(setup: Setup, model: Model, state: State, key, n_records: int, reco
 
     def body(carry, _):
         s, acc = carry
+        if record_after:
+            s = advance(setup, model, s, key, record_every)
         record = observe(s)
         if accumulate is not None:
             acc = jax.tree_util.tree_map(jnp.add, acc, accumulate(s))
-        return (advance(setup, model, s, key, record_every), acc), record
+        if not record_after:
+            s = advance(setup, model, s, key, record_every)
+        return (s, acc), record
 
     (state, acc), records = jax.lax.scan(body, (state, acc0), None, length=n_records)
     return state, records, acc

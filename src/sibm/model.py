@@ -68,7 +68,7 @@ class System:
             parts["energy_bending"] = bending_energy(membrane, params.mesh, params.kappa_b)
             parts["energy_tension"] = tension_energy(membrane, params.mesh, params.sigma)
             parts["energy_shear"] = shear_energy(membrane, params.mesh, params.kappa_s, params.reference)
-        if self.n_solutes:
+        if self.n_solutes and (self.confinement != "none" or params.spring_pairs.shape[0]):
             interaction = jnp.where(t < params.cut_time, spring_energy(solutes, params.spring_pairs, params.spring_k, self.L), 0.0)
             if self.confinement == "membrane":
                 if self.cells is None:

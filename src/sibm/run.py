@@ -58,9 +58,10 @@ def system_status(system: Optional[System], params: Optional[SystemParams], stat
 
 def run_blocks(setup: Setup, model: Model, state: State, key, n_records: int, record_every: int,
                observe: Callable, records_per_block: int = 100, status: Optional[Callable] = None,
-               quiet: bool = False, progress_name: Optional[str] = None):
+               quiet: bool = False, progress_name: Optional[str] = None, record_after: bool = False):
     """Record ``observe(state)`` (a dict of scalars) every ``record_every`` steps, ``n_records``
-    times, in jitted blocks; print progress to stderr unless ``quiet``.
+    times, in jitted blocks; print progress to stderr unless ``quiet``. ``record_after`` as in
+    :func:`sibm.integrator.simulate`.
 
     ``status(state)`` (an int on the device, 0 = sound) is recorded with every record; the first
     non-zero value raises :class:`DivergenceError`. Returns (final state, dict of NumPy series).
@@ -79,18 +80,24 @@ def run_blocks(setup: Setup, model: Model, state: State, key, n_records: int, re
     while done < n_records:
         n = min(records_per_block, n_records - done)
         block_start = state
-        new_state, records, _ = simulate(setup, model, state, key, n, record_every, observe_with_status)
+        new_state, records, _ = simulate(setup, model, state, key, n, record_every, observe_with_status,
+                                         record_after=record_after)
         records = jax.tree_util.tree_map(np.asarray, records)
-        # the block's records, then its final state (the next block's first record)
-        statuses = np.append(records["status"], int(check(new_state)) if check is not None else 0)
+        # record i is the state at block start + (i + offset) k; without record_after the block's
+        # final state (the next block's first record) is checked too
+        offset = 1 if record_after else 0
+        statuses = records["status"]
+        if not record_after:
+            statuses = np.append(statuses, int(check(new_state)) if check is not None else 0)
         bad = np.nonzero(statuses)[0]
         if bad.size:
             first = int(bad[0])
             _append(collected, {k: v[:first] for k, v in records.items()})
+            good_records = first + offset - 1  # records' worth of steps from the block start to the last good state
             last_good = block_start
-            if first > 1:
-                last_good, _, _ = simulate(setup, model, block_start, key, first - 1, record_every, observe_with_status)
-            step = int(block_start.step) + first * record_every
+            if good_records > 0:
+                last_good, _, _ = simulate(setup, model, block_start, key, good_records, record_every, observe_with_status)
+            step = int(block_start.step) + (first + offset) * record_every
             raise DivergenceError(int(statuses[first]), step, step * setup.dt, last_good, collected)
         _append(collected, records)
         state = new_state

@@ -6,10 +6,12 @@ response and interpolation all included). Two power iterations follow:
 
 - on J = ∂S: its spectral radius ρ(J). Rigid motions give eigenvalue 1; the step is linearly
   stable when ρ ≤ 1 (to the iteration's tolerance) and a mode grows like ρⁿ otherwise.
-- on I − J: its largest eigenvalue modulus Δt μ_max, μ_max the fastest relaxation rate of the
-  configuration seen over one step. An explicit update of a relaxation at rate μ is stable for
-  μΔt < 2, so Δt_max ≈ 2/μ_max; μ depends on Δt through the fluid's response over a step, so the
-  estimate is iterated to a fixed point Δt = 2/μ_max(Δt).
+- on δX ↦ δX − δX′(δû = 0, δX): the structure's displacement per step without fluid memory. Its
+  largest eigenvalue modulus is Δt μ_max, μ_max the fastest relaxation rate of the configuration
+  (slip and the fluid's integrated response over the step). An explicit update of a relaxation at
+  rate μ is stable for μΔt < 2, so Δt_max ≈ 2/μ_max; μ depends on Δt through the fluid's response
+  over a step, so the estimate is iterated to a fixed point Δt = 2/μ_max(Δt). (On I − J the fluid's
+  own modes, with eigenvalues 1 − a_k ≤ 1, would mask soft structures.)
 """
 
 from dataclasses import replace
@@ -48,12 +50,8 @@ def _norm(v):
     return jnp.sqrt(sum(jnp.sum(jnp.abs(x) ** 2) for x in v))
 
 
-def _power_iteration(apply, template, iterations, seed, tail=20):
+def _power_iteration(apply, v, iterations, tail=20):
     """Largest eigenvalue modulus of a linear map of pytrees (geometric mean of the last growths)."""
-    rng = np.random.default_rng(seed)
-    u0, X = template
-    v = (jnp.asarray(rng.normal(size=u0.shape) + 1j * rng.normal(size=u0.shape)) * 1e-3,
-         jnp.asarray(rng.normal(size=X.shape)))
     v = tuple(x / _norm(v) for x in v)
     logs = []
     for _ in range(iterations):
@@ -71,19 +69,26 @@ def estimate_stability(setup: Setup, model: Model, X, rho: float, mu: float, ite
     """ρ(J) at ``setup.dt`` and the estimate Δt_max for the configuration ``X``.
 
     ``rho`` and ``mu`` are the fluid's density and viscosity (the fluid coefficients are rebuilt
-    for each Δt tried). A fresh random start vector is used for each power iteration.
+    for each Δt tried).
     """
     def at(dt):
         s = replace(setup, dt=float(dt))
         m = model._replace(fluid=fluid_coefficients(setup.grid, rho, mu, setup.kT, float(dt)))
         return _linearized_step(s, m, X)
 
-    J, template = at(setup.dt)
-    radius = _power_iteration(J, template, iterations, seed)
+    rng = np.random.default_rng(seed)
+    J, (u0, X0) = at(setup.dt)
+    start_u = jnp.asarray(rng.normal(size=u0.shape) + 1j * rng.normal(size=u0.shape)) * 1e-3
+    start_X = jnp.asarray(rng.normal(size=X0.shape))
+    radius = _power_iteration(J, (start_u, start_X), iterations)
     dt_max, rate = setup.dt, np.inf
     for _ in range(refinements):
-        J_try, template = at(dt_max)
-        one_minus_J = jax.jit(lambda v, J_try=J_try: tuple(a - b for a, b in zip(v, J_try(v))))
-        rate = _power_iteration(one_minus_J, template, iterations, seed + 1) / dt_max
+        J_try, _ = at(dt_max)
+
+        def displacement(v, J_try=J_try):
+            (dX,) = v
+            return (dX - J_try((jnp.zeros_like(u0), dX))[1],)
+
+        rate = _power_iteration(jax.jit(displacement), (start_X,), iterations) / dt_max
         dt_max = 2.0 / rate
     return StabilityEstimate(float(setup.dt), radius, bool(radius <= 1.0 + tolerance), float(rate), float(dt_max))

@@ -1,0 +1,5 @@
+import sys
+
+from sibm.cli import main
+
+sys.exit(main())

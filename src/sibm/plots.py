@@ -1,0 +1,74 @@
+"""``sibm plot``: the figure that fits a run folder's experiment (matplotlib, PNG)."""
+
+from pathlib import Path
+
+import numpy as np
+
+from sibm import io, theory, units
+from sibm.config import load_config
+
+
+def plot_run(folder: Path) -> list[Path]:
+    """Membrane runs: radius and volume against time with the theoretical lines (4.19); a spherical
+    well: the wall-pressure trace (4.9) against van 't Hoff; otherwise the temperature trace (4.5)
+    and its histogram against equipartition. Returns the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    config = load_config(folder / io.CONFIG)
+    series, _, _ = io.read_trajectory(folder)
+    t = series["time"]
+    kT = units.BOLTZMANN * config.fluid.T
+    path = folder / "plot.png"
+    if "radius" in series:
+        fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+        n = config.solutes.count
+        lines = {f"N_p = {n}": n}
+        if config.solutes.dimers:
+            lines = {f"{n // 2} dimers as N_p/2": n // 2, f"{n} monomers": n}
+        a.plot(t, series["radius"], lw=0.8)
+        b.plot(t, series["volume"], lw=0.8)
+        for label, count in lines.items():
+            R = theory.equilibrium_radius(count, kT, config.membrane.sigma) if count else np.nan
+            a.axhline(R, ls="--", color="k", lw=0.8, label=f"(4.19), {label}: {R:.1f} nm")
+            b.axhline(4 * np.pi / 3 * R**3, ls="--", color="k", lw=0.8)
+        if config.solutes.cut_time is not None:
+            for ax in (a, b):
+                ax.axvline(config.solutes.cut_time, color="C3", ls=":", label="springs cut")
+        a.set(xlabel="time (ns)", ylabel="effective radius (4.15) (nm)")
+        b.set(xlabel="time (ns)", ylabel="volume (nm³)")
+        a.legend(fontsize=8)
+    elif "wall_pressure" in series:
+        fig, a = plt.subplots(figsize=(8, 4))
+        R = config.confinement.radius
+        from sibm.solutes import well_strength_for_barrier
+
+        lam = float(well_strength_for_barrier(config.solutes.barrier_kT * kT, config.c))
+        hard = theory.van_t_hoff_pressure(config.solutes.count, kT, 4 * np.pi / 3 * R**3)
+        soft = theory.soft_well_wall_pressure(config.solutes.count, kT, R, lam, config.c)
+        a.plot(t, series["wall_pressure"], lw=0.3, color="0.6", label="p_wall (4.9)")
+        a.axhline(hard, color="k", ls="--", label=f"van 't Hoff, V = 4πR³/3: {hard:.3g}")
+        a.axhline(soft, color="C3", ls=":", label=f"soft well: {soft:.3g}")
+        a.set(xlabel="time (ns)", ylabel="wall pressure (amu nm⁻¹ ns⁻²)")
+        a.legend(fontsize=8)
+    else:
+        fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+        T = config.fluid.T
+        a.plot(t, series["temperature"], lw=0.6)
+        a.axhline(T, color="k", ls="--", label=f"input T = {T} K")
+        a.set(xlabel="time (ns)", ylabel="temperature (4.5) (K)")
+        a.legend()
+        keep = t >= config.output.equilibration
+        b.hist(series["temperature"][keep], bins=40, density=True, color="C1")
+        sd = T * np.sqrt(2 / (2 * config.grid.N**3 + 5))
+        x = np.linspace(T - 4 * sd, T + 4 * sd, 200)
+        b.plot(x, np.exp(-0.5 * ((x - T) / sd) ** 2) / (sd * np.sqrt(2 * np.pi)), "k", label="equipartition")
+        b.set(xlabel="temperature (K)", ylabel="density")
+        b.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]

@@ -1,0 +1,187 @@
+"""Configs, the CLI, output files, checkpoints and resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from sibm.cli import main
+from sibm.config import ConfigError, load_config, parse_config
+from sibm.io import load_checkpoint, read_trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "examples" / "tiny.toml"
+
+
+def _write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BAD_INPUTS = {
+    "wrong type": ("[grid]\nN = 'sixty-four'\n", "grid.N = 'sixty-four'"),
+    "unknown key": ("[grid]\nN = 8\nspacing = 3.0\n", "grid.spacing: unknown key"),
+    "unknown section": ("[fluids]\nT = 300.0\n", "fluids: unknown key"),
+    "non-positive viscosity": ("[fluid]\nmu = 0.0\n", "fluid.mu = 0.0"),
+    "non-positive temperature": ("[fluid]\nT = -5.0\n", "fluid.T = -5.0"),
+    "unusable grid": ("[grid]\nN = 9\nL = 100.0\n", "grid.N = 9"),
+    "vesicle larger than box": ("[grid]\nN = 16\nL = 125.0\n[membrane]\nenabled = true\nradius = 70.0\n", "membrane.radius = 70"),
+    "more solutes than fit": ("[grid]\nN = 16\nL = 250.0\n[solutes]\ncount = 100000\nstokes_radius = 2.0\n"
+                              "[confinement]\nkind = 'sphere'\nradius = 60.0\n", "do not fit"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUTS))
+def test_bad_input_is_refused_and_nothing_is_written(tmp_path, case, capsys):
+    text, expected = BAD_INPUTS[case]
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError, match=expected.replace("(", r"\(").replace(".", r"\.")):
+        load_config(path)
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(out), "--quiet"]) == 2
+    assert expected.split(":")[0].split(" =")[0] in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_unreadable_files_and_positions_outside_the_box(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(tmp_path / "missing.toml"), "--out", str(out)]) == 2
+    assert "cannot be read" in capsys.readouterr().err
+    assert main(["run", str(_write(tmp_path, "[grid\nN=8")), "--out", str(out)]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    cfg = "[grid]\nN = 8\nL = 62.5\n[solutes]\ncount = 2\npositions = 'p.txt'\n"
+    assert main(["run", str(_write(tmp_path, cfg)), "--out", str(out)]) == 2
+    assert "solutes.positions" in capsys.readouterr().err
+    (tmp_path / "p.txt").write_text("1 2 3\n70 1 1\n")
+    assert main(["run", str(_write(tmp_path, cfg)), "--out", str(out)]) == 2
+    assert "solute 1 at [70.0, 1.0, 1.0] is outside the box" in capsys.readouterr().err
+    assert main(["run", str(TINY), "--set", "grid.N", "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_cross_key_checks():
+    with pytest.raises(ConfigError, match="needs membrane.enabled"):
+        parse_config({"confinement": {"kind": "membrane"}, "solutes": {"count": 3}})
+    with pytest.raises(ConfigError, match="multiple of output.every"):
+        parse_config({"output": {"every": 3, "checkpoint_every": 10}})
+    with pytest.raises(ConfigError, match="even number"):
+        parse_config({"solutes": {"count": 3, "dimers": True}})
+
+
+def _series(folder):
+    return read_trajectory(folder)
+
+
+def _assert_same_run(a, b):
+    sa, na, fa = _series(a)
+    sb, nb, fb = _series(b)
+    assert sa.keys() == sb.keys() and na.keys() == nb.keys()
+    for k in sa:
+        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
+    for k in na:
+        np.testing.assert_array_equal(na[k], nb[k], err_msg=k)
+    ca, cb = load_checkpoint(a), load_checkpoint(b)
+    for k in ca:
+        np.testing.assert_array_equal(ca[k], cb[k], err_msg=k)
+
+
+def test_end_to_end_run_plot_check_and_summary(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(TINY), "--out", str(out), "--quiet", "--set", "output.equilibration=10.0"]) == 0
+    for name in ("config.toml", "trajectory.h5", "trajectory.xdmf", "checkpoint.npz", "summary.json"):
+        assert (out / name).exists(), name
+    series, snapshots, faces = _series(out)
+    assert series["step"][0] == 0 and series["step"][-1] == 40 and np.all(np.diff(series["step"]) == 2)
+    assert snapshots["solutes"].shape == (5, 5, 3) and faces is None
+    assert "volume" not in series and "wall_pressure" not in series  # absent, not zero
+    summary = json.loads((out / "summary.json").read_text())
+    keep = series["time"] >= 10.0
+    assert abs(summary["temperature"]["mean"] - series["temperature"][keep].mean()) < 1e-9
+    assert summary["temperature"]["stderr"] > 0
+    assert main(["plot", str(out)]) == 0 and (out / "plot.png").stat().st_size > 1000
+    assert main(["check", str(TINY)]) == 0
+    assert main(["theory", "--particles", "100"]) == 0
+    assert '"radius_nm": 99.999' in capsys.readouterr().out
+    assert main(["run", str(TINY), "--out", str(out)]) == 2  # refuses to overwrite a run
+
+
+def test_resolved_config_reruns_identically(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["run", str(TINY), "--out", str(a), "--quiet"]) == 0
+    assert main(["run", str(a / "config.toml"), "--out", str(b), "--quiet"]) == 0
+    _assert_same_run(a, b)
+    assert (a / "config.toml").read_text() == (b / "config.toml").read_text()
+
+
+def test_resume_is_bit_for_bit(tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert main(["run", str(TINY), "--out", str(full), "--quiet"]) == 0
+    assert main(["run", str(TINY), "--out", str(part), "--quiet", "--set", "time.steps=20"]) == 0
+    assert main(["resume", str(part), "--steps", "20", "--quiet"]) == 0
+    _assert_same_run(full, part)
+
+
+def _cli(*args):
+    return [sys.executable, "-m", "sibm", *args]
+
+
+KILL_CONFIG = """seed = 3
+[grid]
+N = 16
+L = 125.0
+[time]
+steps = 100000
+[solutes]
+count = 20
+[output]
+every = 5
+snapshot_every = 50
+checkpoint_every = 50
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_killed_run_stays_readable_and_resumes(tmp_path, sig):
+    config = _write(tmp_path, KILL_CONFIG)
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_cli("run", str(config), "--out", str(out), "--quiet"), stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if (out / "checkpoint.npz").exists() and int(load_checkpoint(out)["step"]) >= 200:
+            break
+        time.sleep(0.2)
+    proc.send_signal(sig)
+    proc.wait(timeout=120)
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130
+    with h5py.File(out / "trajectory.h5", "r") as f:  # readable after the kill
+        written = f["series/time"].shape[0]
+    ck = load_checkpoint(out)
+    step = int(ck["step"])
+    # at most one block of records beyond the checkpoint is lost (it is recomputed on resume)
+    assert int(ck["n_records"]) <= written <= int(ck["n_records"]) + 50 // 5
+    assert subprocess.run(_cli("resume", str(out), "--steps", "50", "--quiet")).returncode == 0
+    reference = tmp_path / "reference"
+    assert main(["run", str(config), "--out", str(reference), "--quiet", "--set", f"time.steps={step + 50}"]) == 0
+    _assert_same_run(out, reference)
+
+
+def test_every_config_key_is_documented_and_every_example_validates():
+    from sibm.config import RunConfig
+
+    text = (ROOT / "docs" / "parameters.md").read_text()
+    cfg = RunConfig()
+    for section, field in RunConfig.model_fields.items():
+        keys = [section] if section == "seed" else [f"{section}.{k}" for k in type(getattr(cfg, section)).model_fields]
+        for key in keys:
+            assert f"`{key}`" in text, key
+    for path in sorted((ROOT / "examples").glob("*.toml")):
+        load_config(path)
