@@ -185,3 +185,23 @@ def test_every_config_key_is_documented_and_every_example_validates():
             assert f"`{key}`" in text, key
     for path in sorted((ROOT / "examples").glob("*.toml")):
         load_config(path)
+
+
+@pytest.mark.parametrize("extra, expected", [
+    (["membrane.enabled=true", "membrane.subdivisions=2", "membrane.radius=30.0", "membrane.gamma=5e8",
+      "membrane.kappa_s=2.5871e6", "solutes.count=6", "confinement.kind=membrane"],
+     {"volume", "radius", "pressure_jump", "energy_bending", "energy_tension", "energy_shear", "energy_interaction"}),
+    (["solutes.count=6", "confinement.kind=sphere", "confinement.radius=30.0"], {"wall_pressure", "energy_interaction"}),
+])
+def test_vesicle_and_well_runs_record_their_series_and_plot(tmp_path, extra, expected):
+    out = tmp_path / "run"
+    sets = [f"--set={s}" for s in ["grid.N=16", "grid.L=125.0", "time.steps=20", *extra]]
+    assert main(["run", str(TINY), "--out", str(out), "--quiet", *sets]) == 0
+    series, snapshots, faces = read_trajectory(out)
+    assert expected <= set(series) and np.all(np.isfinite(series["temperature"]))
+    assert ("membrane" in snapshots) == ("volume" in expected) == (faces is not None)
+    if "volume" in expected:
+        assert abs(series["radius"][0] / 30.0 - 1) < 0.02
+    assert main(["plot", str(out)]) == 0 and (out / "plot.png").exists()
+    text = (out / "trajectory.xdmf").read_text()
+    assert text.count("<Time Value=") == len(snapshots["time"]) and ("Triangle" in text) == (faces is not None)
