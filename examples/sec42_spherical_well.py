@@ -94,7 +94,7 @@ def main(argv=None):
     # Main loop
     start = time.perf_counter()
     try:
-        state, series = run_blocks(setup, model, state, key, args.steps, 1, observe, records_per_block=500,
+        state, series, _ = run_blocks(setup, model, state, key, args.steps, 1, observe, records_per_block=500,
                                    status=status, quiet=args.quiet, progress_name="sec42")
     except DivergenceError as error:
         raise SystemExit(f"stopped: {error}")

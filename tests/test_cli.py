@@ -14,7 +14,7 @@ import pytest
 
 from sibm.cli import main
 from sibm.config import ConfigError, load_config, parse_config
-from sibm.io import load_checkpoint, read_trajectory
+from sibm.io import load_checkpoint, read_modal_temperature, read_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "examples" / "tiny.toml"
@@ -106,6 +106,8 @@ def test_end_to_end_run_plot_check_and_summary(tmp_path, capsys):
     keep = series["time"] >= 10.0
     assert abs(summary["temperature"]["mean"] - series["temperature"][keep].mean()) < 1e-9
     assert summary["temperature"]["stderr"] > 0
+    modal, on_K = read_modal_temperature(out)
+    assert modal.shape == ((8**3 - 8) // 2 + 7,) and on_K.sum() == 7 and np.all(modal > 0)
     assert main(["plot", str(out)]) == 0 and (out / "plot.png").stat().st_size > 1000
     assert main(["check", str(TINY)]) == 0
     assert main(["theory", "--particles", "100"]) == 0
@@ -205,3 +207,7 @@ def test_vesicle_and_well_runs_record_their_series_and_plot(tmp_path, extra, exp
     assert main(["plot", str(out)]) == 0 and (out / "plot.png").exists()
     text = (out / "trajectory.xdmf").read_text()
     assert text.count("<Time Value=") == len(snapshots["time"]) and ("Triangle" in text) == (faces is not None)
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(text)  # well-formed XML
+    assert root.tag == "Xdmf" and len(root.find("Domain/Grid")) == len(snapshots["time"])

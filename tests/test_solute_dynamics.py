@@ -50,7 +50,7 @@ def test_dimer_extension_has_boltzmann_variance():
         d = s.X[0::2] - s.X[1::2]
         return {"extension_sq": jnp.sum(d**2, axis=-1)}
 
-    _, series = run_blocks(setup, model, state, key, 600, 10, observe, records_per_block=300, quiet=True)
+    series = run_blocks(setup, model, state, key, 600, 10, observe, records_per_block=300, quiet=True).records
     ext = series["extension_sq"]  # (records, dimers), records 10 steps apart: nearly independent
     estimates = [mean_stderr(ext[:, j]) for j in range(n_dimers)]
     mean = np.mean([e.mean for e in estimates])
@@ -122,7 +122,7 @@ def test_reduced_spherical_well_reproduces_van_t_hoff():
     setup, model, key, state = _thermal(grid, n, 1 / gamma, system, params, 5, X0)
     observe = lambda s: {"p": wall_pressure(s.X, params.well_center, R, strength, c)}  # noqa: E731
     status = lambda s: system_status(system, params, s, escape_margin=2 * c)  # noqa: E731
-    _, series = run_blocks(setup, model, state, key, 6000, 1, observe, records_per_block=2000, status=status, quiet=True)
+    series = run_blocks(setup, model, state, key, 6000, 1, observe, records_per_block=2000, status=status, quiet=True).records
     est = mean_stderr(series["p"][1000:])
     expected = soft_well_wall_pressure(n, KT, R, strength, c)
     assert est.stderr < 0.1 * expected

@@ -7,6 +7,7 @@ Layout of ``trajectory.h5``:
   /snapshots/membrane     (n_snapshots, N_v, 3) nm   (when a membrane is present)
   /snapshots/solutes      (n_snapshots, N_p, 3) nm   (when solutes are present)
   /mesh/faces             (F, 3) vertex indices
+  /fluid/modal_temperature  T_k of (4.7) averaged over the records, one per mode pair; /fluid/on_K
 The file is opened, extended and closed once per block, so an interrupted run leaves it readable.
 """
 
@@ -63,6 +64,24 @@ def truncate_trajectory(folder: Path, n_records: int, n_snapshots: int):
                     d.resize(n, axis=0)
 
 
+def write_modal_temperature(folder: Path, modal_mean, unique, on_K):
+    """/fluid/modal_temperature: T_k of (4.7) averaged over the records, one value per mode pair
+    {k, N − k} (k = 0 excluded), and /fluid/on_K marking the modes of 𝒦."""
+    with h5py.File(folder / TRAJECTORY, "a") as f:
+        for name, data in (("fluid/modal_temperature", np.asarray(modal_mean)[unique]), ("fluid/on_K", on_K[unique])):
+            if name in f:
+                del f[name]
+            f.create_dataset(name, data=data)
+
+
+def read_modal_temperature(folder: Path):
+    """(T_k, on_K) from /fluid, or None when the run has not finished a block."""
+    with h5py.File(Path(folder) / TRAJECTORY, "r") as f:
+        if "fluid" not in f:
+            return None
+        return f["fluid/modal_temperature"][()], f["fluid/on_K"][()]
+
+
 def read_trajectory(folder: Path):
     """(series, snapshots, faces) as dicts of NumPy arrays (faces None without a membrane)."""
     with h5py.File(Path(folder) / TRAJECTORY, "r") as f:
@@ -87,10 +106,12 @@ def atomic_write_bytes(path: Path, write):
         os.close(directory)
 
 
-def save_checkpoint(folder: Path, state, n_records: int, n_snapshots: int):
-    """The dynamical state and how much output it corresponds to, written atomically."""
+def save_checkpoint(folder: Path, state, n_records: int, n_snapshots: int, modal_sum):
+    """The dynamical state, how much output it corresponds to and the running sum of the modal
+    temperatures over those records, written atomically."""
     arrays = {"u_hat": np.asarray(state.u_hat), "X": np.asarray(state.X), "step": np.asarray(state.step),
-              "n_records": np.asarray(n_records), "n_snapshots": np.asarray(n_snapshots)}
+              "n_records": np.asarray(n_records), "n_snapshots": np.asarray(n_snapshots),
+              "modal_sum": np.asarray(modal_sum)}
     atomic_write_bytes(folder / CHECKPOINT, lambda f: np.savez(f, **arrays))
 
 

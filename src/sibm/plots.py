@@ -11,7 +11,7 @@ from sibm.config import load_config
 def plot_run(folder: Path) -> list[Path]:
     """Membrane runs: radius and volume against time with the theoretical lines (4.19); a spherical
     well: the wall-pressure trace (4.9) against van 't Hoff; otherwise the temperature trace (4.5)
-    and its histogram against equipartition. Returns the files written."""
+    and the histogram of the time-averaged modal temperatures (4.7). Returns the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -61,13 +61,11 @@ def plot_run(folder: Path) -> list[Path]:
         a.axhline(T, color="k", ls="--", label=f"input T = {T} K")
         a.set(xlabel="time (ns)", ylabel="temperature (4.5) (K)")
         a.legend()
-        keep = t >= config.output.equilibration
-        b.hist(series["temperature"][keep], bins=40, density=True, color="C1")
-        sd = T * np.sqrt(2 / (2 * config.grid.N**3 + 5))
-        x = np.linspace(T - 4 * sd, T + 4 * sd, 200)
-        b.plot(x, np.exp(-0.5 * ((x - T) / sd) ** 2) / (sd * np.sqrt(2 * np.pi)), "k", label="equipartition")
-        b.set(xlabel="temperature (K)", ylabel="density")
-        b.legend()
+        modal = io.read_modal_temperature(folder)
+        if modal is not None:
+            b.hist(modal[0], bins=60, color="C1")
+            b.axvline(T, color="k", ls="--")
+            b.set(xlabel="modal temperature (4.7), time-averaged (K)", ylabel="number of modes")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -8,7 +8,7 @@ seen, and carries the last state that passed the check and every record up to it
 
 import sys
 import time
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +25,12 @@ STATUS_MESSAGES = {
     3: "a membrane triangle inverted",
     4: "an interaction cell overflowed (membrane vertices crowded beyond the cell list's capacity)",
 }
+
+
+class BlockResult(NamedTuple):
+    state: State  # the final state
+    records: dict  # NumPy series, with "status" and "step"
+    accumulated: object  # Σ accumulate(state) over the records (None without ``accumulate``)
 
 
 class DivergenceError(RuntimeError):
@@ -58,13 +64,14 @@ def system_status(system: Optional[System], params: Optional[SystemParams], stat
 
 def run_blocks(setup: Setup, model: Model, state: State, key, n_records: int, record_every: int,
                observe: Callable, records_per_block: int = 100, status: Optional[Callable] = None,
-               quiet: bool = False, progress_name: Optional[str] = None, record_after: bool = False):
+               quiet: bool = False, progress_name: Optional[str] = None, record_after: bool = False,
+               accumulate: Optional[Callable] = None):
     """Record ``observe(state)`` (a dict of scalars) every ``record_every`` steps, ``n_records``
-    times, in jitted blocks; print progress to stderr unless ``quiet``. ``record_after`` as in
-    :func:`sibm.integrator.simulate`.
+    times, in jitted blocks; print progress to stderr unless ``quiet``. ``record_after`` and
+    ``accumulate`` (summed over the recorded states) as in :func:`sibm.integrator.simulate`.
 
     ``status(state)`` (an int on the device, 0 = sound) is recorded with every record; the first
-    non-zero value raises :class:`DivergenceError`. Returns (final state, dict of NumPy series).
+    non-zero value raises :class:`DivergenceError`. Returns a :class:`BlockResult`.
     """
 
     def observe_with_status(s):
@@ -74,14 +81,15 @@ def run_blocks(setup: Setup, model: Model, state: State, key, n_records: int, re
         return out
 
     collected: dict = {}
+    total = None
     check = jax.jit(status) if status is not None else None
     done, start = 0, time.perf_counter()
     total_steps = n_records * record_every
     while done < n_records:
         n = min(records_per_block, n_records - done)
         block_start = state
-        new_state, records, _ = simulate(setup, model, state, key, n, record_every, observe_with_status,
-                                         record_after=record_after)
+        new_state, records, block_sum = simulate(setup, model, state, key, n, record_every, observe_with_status,
+                                                 accumulate=accumulate, record_after=record_after)
         records = jax.tree_util.tree_map(np.asarray, records)
         # record i is the state at block start + (i + offset) k; without record_after the block's
         # final state (the next block's first record) is checked too
@@ -100,6 +108,9 @@ def run_blocks(setup: Setup, model: Model, state: State, key, n_records: int, re
             step = int(block_start.step) + (first + offset) * record_every
             raise DivergenceError(int(statuses[first]), step, step * setup.dt, last_good, collected)
         _append(collected, records)
+        if accumulate is not None:
+            block_sum = jax.tree_util.tree_map(np.asarray, block_sum)
+            total = block_sum if total is None else jax.tree_util.tree_map(np.add, total, block_sum)
         state = new_state
         done += n
         if not quiet:
@@ -109,7 +120,7 @@ def run_blocks(setup: Setup, model: Model, state: State, key, n_records: int, re
             print(f"{progress_name or 'run'}: step {int(state.step)} ({done * record_every}/{total_steps})  "
                   f"{rate:.1f} steps/s  ETA {(total_steps - done * record_every) / rate:.0f} s{shown}",
                   file=sys.stderr, flush=True)
-    return state, collected
+    return BlockResult(state, collected, total)
 
 
 def _append(collected: dict, records: dict):

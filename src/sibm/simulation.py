@@ -21,12 +21,20 @@ import numpy as np
 from sibm import io
 from sibm.config import RunConfig, read_positions, to_toml
 from sibm.fluid import equilibrium_velocity, fluid_coefficients
-from sibm.grid import Grid
+from sibm.grid import Grid, in_K, unique_mode_mask
 from sibm.integrator import Model, Setup, State, initial_state, pressure_field
 from sibm.membrane import reference_geometry
 from sibm.mesh import icosphere
 from sibm.model import System, SystemParams
-from sibm.observables import centroid, effective_radius, membrane_volume, pressure_jump, temperature, wall_pressure
+from sibm.observables import (
+    centroid,
+    effective_radius,
+    membrane_volume,
+    modal_temperature,
+    pressure_jump,
+    temperature,
+    wall_pressure,
+)
 from sibm.run import DivergenceError, run_blocks, system_status
 from sibm.solutes import make_cell_grid, wall_strength_for_barrier, well_strength_for_barrier
 
@@ -71,6 +79,10 @@ class Simulation:
             out["wall_pressure"] = wall_pressure(solutes, params.well_center, params.well_radius, params.well_strength, cfg.c)
         out["positions"] = state.X
         return out
+
+    def modal_temperature(self, state: State):
+        """ρL³|û_k|²/(d_k k_B) of (4.7), summed over records for the time average."""
+        return modal_temperature(state.u_hat, self.grid, self.config.fluid.rho)
 
     def status(self, state: State):
         return system_status(self.system, self.params, state, escape_margin=2 * self.config.c)
@@ -165,8 +177,9 @@ def start(config: RunConfig, folder: Path, quiet: bool = False) -> int:
     first["step"] = np.zeros(1, dtype=np.int64)
     positions = first.pop("positions")
     io.append_block(folder, first, {"time": first["time"], **_split_positions(sim, positions)})
-    io.save_checkpoint(folder, state, 1, 1)
-    return advance(sim, folder, state, 1, 1, config.time.steps, quiet)
+    modal_sum = np.asarray(jax.jit(sim.modal_temperature)(state))
+    io.save_checkpoint(folder, state, 1, 1, modal_sum)
+    return advance(sim, folder, state, 1, 1, modal_sum, config.time.steps, quiet)
 
 
 def resume(config: RunConfig, folder: Path, quiet: bool = False) -> int:
@@ -175,12 +188,14 @@ def resume(config: RunConfig, folder: Path, quiet: bool = False) -> int:
     ck = io.load_checkpoint(folder)
     io.truncate_trajectory(folder, int(ck["n_records"]), int(ck["n_snapshots"]))
     state = State(jnp.asarray(ck["u_hat"]), jnp.asarray(ck["X"]), jnp.asarray(ck["step"]))
-    return advance(sim, folder, state, int(ck["n_records"]), int(ck["n_snapshots"]), config.time.steps, quiet)
+    return advance(sim, folder, state, int(ck["n_records"]), int(ck["n_snapshots"]), ck["modal_sum"],
+                   config.time.steps, quiet)
 
 
-def advance(sim: Simulation, folder: Path, state: State, n_records: int, n_snapshots: int,
+def advance(sim: Simulation, folder: Path, state: State, n_records: int, n_snapshots: int, modal_sum,
             target_step: int, quiet: bool) -> int:
-    """Run checkpointed blocks until ``target_step``; returns an exit code."""
+    """Run checkpointed blocks until ``target_step``; returns an exit code. ``modal_sum`` is the sum
+    of the modal temperatures over the ``n_records`` records so far (kept in the checkpoint)."""
     cfg = sim.config
     every, block = cfg.output.every, cfg.output.checkpoint_every
     show = not quiet and sys.stderr.isatty()
@@ -192,17 +207,19 @@ def advance(sim: Simulation, folder: Path, state: State, n_records: int, n_snaps
             if n == 0:  # fewer than `every` steps left: nothing would be recorded
                 break
             try:
-                state, records = run_blocks(sim.setup, sim.model, state, sim.key, n, every, sim.observe,
-                                            records_per_block=n, status=sim.status, quiet=True, record_after=True)
+                state, records, modal = run_blocks(sim.setup, sim.model, state, sim.key, n, every, sim.observe,
+                                                   records_per_block=n, status=sim.status, quiet=True,
+                                                   record_after=True, accumulate=sim.modal_temperature)
+                modal_sum = modal_sum + modal
             except DivergenceError as error:
                 _write_block(sim, folder, error.records, n_records, n_snapshots)
                 io.atomic_write_bytes(folder / "last_good.npz", lambda f: np.savez(
                     f, u_hat=np.asarray(error.last_good.u_hat), X=np.asarray(error.last_good.X), step=np.asarray(error.last_good.step)))
                 print(f"sibm: run stopped: {error}; kept last_good.npz and the last checkpoint", file=sys.stderr)
-                finish(sim, folder)
+                finish(sim, folder, None)
                 return EXIT_DIVERGED
             n_records, n_snapshots = _write_block(sim, folder, records, n_records, n_snapshots)
-            io.save_checkpoint(folder, state, n_records, n_snapshots)
+            io.save_checkpoint(folder, state, n_records, n_snapshots, modal_sum)
             if show:
                 done = int(state.step) - begin
                 rate = done / (time.perf_counter() - t0)
@@ -210,10 +227,10 @@ def advance(sim: Simulation, folder: Path, state: State, n_records: int, n_snaps
                 print(f"step {int(state.step)}/{target_step}  {rate:.1f} steps/s  ETA {(target_step - int(state.step)) / rate:.0f} s  "
                       f"{key_name} = {float(records[key_name][-1]):.6g}", file=sys.stderr, flush=True)
             if interrupt.requested:
-                finish(sim, folder)
+                finish(sim, folder, modal_sum / n_records)
                 print(f"sibm: interrupted at step {int(state.step)}; resume with `sibm resume {folder}`", file=sys.stderr)
                 return EXIT_INTERRUPTED
-    finish(sim, folder)
+    finish(sim, folder, modal_sum / n_records)
     return EXIT_OK
 
 
@@ -225,8 +242,10 @@ def _write_block(sim: Simulation, folder: Path, records: dict, n_records: int, n
     return n_records + len(series["time"]), n_snapshots + int(snap.sum())
 
 
-def finish(sim: Simulation, folder: Path):
-    """summary.json and the XDMF file from what has been written."""
+def finish(sim: Simulation, folder: Path, modal_mean):
+    """summary.json, the XDMF file and the time-averaged modal temperatures (4.7) of the records."""
+    if modal_mean is not None:
+        io.write_modal_temperature(folder, modal_mean, unique_mode_mask(sim.grid), in_K(sim.grid))
     series, _, _ = io.read_trajectory(folder)
     io.write_summary(folder, series, sim.config.output.equilibration, {})
     io.write_xdmf(folder)
