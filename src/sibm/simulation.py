@@ -51,15 +51,15 @@ class Simulation:
     model: Model
     system: System
     params: SystemParams
-    key: jax.Array
+    key: jax.Array  # steps use fold_in(key, n)
+    key_initial: jax.Array  # the initial fluid velocity
     X0: np.ndarray
     faces: np.ndarray | None
 
     def initial_state(self) -> State:
         u0 = None
         if self.config.fluid.start == "equilibrium" and self.config.fluid.thermal:
-            key_initial = jax.random.fold_in(jax.random.key(self.config.seed), 1)
-            u0 = equilibrium_velocity(self.model.fluid, key_initial, self.grid, self.config.fluid.rho, self.config.kT)
+            u0 = equilibrium_velocity(self.model.fluid, self.key_initial, self.grid, self.config.fluid.rho, self.config.kT)
         return initial_state(self.grid, self.X0, u0)
 
     def observe(self, state: State) -> dict:
@@ -134,7 +134,8 @@ def build(config: RunConfig) -> Simulation:
                   slip=cfg.membrane.slip if cfg.membrane.enabled else "isotropic")
     coeffs = fluid_coefficients(grid, cfg.fluid.rho, cfg.fluid.mu, kT if cfg.fluid.thermal else 0.0, cfg.time.dt)
     model = Model(coeffs, jnp.asarray(mobility), params)
-    return Simulation(cfg, grid, setup, model, system, params, jax.random.key(cfg.seed),
+    key, key_initial = jax.random.split(jax.random.key(cfg.seed))
+    return Simulation(cfg, grid, setup, model, system, params, key, key_initial,
                       np.concatenate([membrane, solutes]), faces)
 
 
