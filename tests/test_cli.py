@@ -110,6 +110,7 @@ def test_end_to_end_run_plot_check_and_summary(tmp_path, capsys):
     assert modal.shape == ((8**3 - 8) // 2 + 7,) and on_K.sum() == 7 and np.all(modal > 0)
     assert main(["plot", str(out)]) == 0 and (out / "plot.png").stat().st_size > 1000
     assert main(["check", str(TINY)]) == 0
+    assert main(["check", str(TINY), "--probe-steps", "-1"]) == 2
     assert main(["theory", "--particles", "100"]) == 0
     assert '"radius_nm": 99.999' in capsys.readouterr().out
     assert main(["run", str(TINY), "--out", str(out)]) == 2  # refuses to overwrite a run

@@ -13,7 +13,8 @@ from sibm.integrator import Model, Setup, initial_state, simulate
 from sibm.membrane import reference_geometry
 from sibm.mesh import icosphere
 from sibm.model import System, SystemParams
-from sibm.stability import estimate_stability
+from sibm.run import DivergenceError, run_blocks, system_status
+from sibm.stability import estimate_stability, probe_stability
 from sibm.units import BENDING_MODULUS, BOLTZMANN, DENSITY, SHEAR_MODULUS, TEMPERATURE, VISCOSITY
 
 KT = BOLTZMANN * TEMPERATURE
@@ -70,3 +71,37 @@ def test_estimate_separates_stable_from_diverging_runs(configuration):
         assert abs(est.dt_max - 1.0) < 0.05  # slip channel: γ/K, a little less with the fluid's help
     else:
         assert not est.stable and est.spectral_radius > 2  # PHYSICS-NOTES: Table 2's κ_s diverges at 1 ns
+
+
+def _rough_membrane(gamma):
+    """A 162-vertex sphere (R = 45 nm) with normal slip: smooth, it is linearly stable at Δt = 1 ns
+    whatever γ; with γ = 2e6 the slip noise (1.6 nm per step) roughens it until the tilted vertex
+    normals let the in-plane shear into the slip channel, and the run folds within tens of steps."""
+    V, mesh = icosphere(2)
+    X = GRID.L / 2 + 45.0 * V
+    system = System(n_membrane=len(V), n_solutes=0, kernel_width=GRID.h, L=GRID.L)
+    params = SystemParams(mesh=mesh, reference=reference_geometry(jnp.asarray(X), mesh), kappa_b=1e6, kappa_s=5e6)
+    setup = Setup(grid=GRID, dt=1.0, kT=KT, kernel_width=GRID.h, force=system, slip="normal")
+    model = Model(fluid_coefficients(GRID, DENSITY, VISCOSITY, KT, 1.0), jnp.full(len(V), 1 / gamma), params)
+    return setup, model, system, params, initial_state(GRID, jnp.asarray(X))
+
+
+@pytest.mark.parametrize("gamma, diverges", [(2e6, True), (2e8, False)])
+def test_thermal_probe_agrees_with_short_runs(gamma, diverges):
+    setup, model, system, params, state = _rough_membrane(gamma)
+    key = jax.random.key(0)
+
+    def status(s):
+        return system_status(system, params, s, escape_margin=0.0)
+
+    initial = estimate_stability(setup, model, state.X, DENSITY, VISCOSITY, refinements=1)
+    assert initial.dt_max > 1.5  # the smooth sphere hides the problem
+    probe = probe_stability(setup, model, state, key, 20, DENSITY, VISCOSITY, status=status, refinements=1)
+    assert probe.stable == (not diverges)
+    # an independent run (another key) of 150 steps with the guard
+    try:
+        run_blocks(setup, model, state, jax.random.key(1), 150, 1, lambda s: {}, status=status, quiet=True)
+        ran = True
+    except DivergenceError:
+        ran = False
+    assert ran == (not diverges)

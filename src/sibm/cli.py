@@ -50,8 +50,10 @@ def _check(args):
 
     from sibm import simulation
     from sibm.integrator import advance
-    from sibm.stability import estimate_stability
+    from sibm.stability import estimate_stability, probe_stability
 
+    if args.probe_steps < 0:
+        raise ConfigError(f"--probe-steps {args.probe_steps}: must be 0 (no probe) or a positive number of steps")
     config = load_config(args.config, args.set)
     sim = simulation.build(config)
     print(f"config {args.config}: valid")
@@ -69,10 +71,27 @@ def _check(args):
         print("stability: no forces, the fluid integrator is unconditionally stable")
         return EXIT_OK
     est = estimate_stability(sim.setup, sim.model, sim.X0, config.fluid.rho, config.fluid.mu)
+    stable = est.stable
+    print(f"stability: {_describe(est)} at the initial configuration")
+    if config.fluid.thermal and args.probe_steps > 0:
+        probe = probe_stability(sim.setup, sim.model, state, sim.key, args.probe_steps, config.fluid.rho,
+                                config.fluid.mu, status=sim.status)
+        if probe.estimate is None:
+            print(f"stability: UNSTABLE: a thermal probe of {probe.steps} steps diverged: {probe.divergence}")
+            stable = False
+        else:
+            e = probe.estimate
+            print(f"stability after a thermal probe of {probe.steps} steps: fastest relaxation rate {e.fastest_rate:.4g} /ns, "
+                  f"largest stable dt ≈ {e.dt_max:.4g} ns: {'stable' if probe.stable else 'UNSTABLE'} at dt = {e.dt:g} ns "
+                  f"(spectral radius {e.spectral_radius:.4f})")
+            stable = stable and probe.stable
+    return EXIT_OK if stable else EXIT_UNSTABLE
+
+
+def _describe(est) -> str:
     verdict = "stable" if est.stable else "UNSTABLE"
-    print(f"stability: spectral radius of the linearized step {est.spectral_radius:.4f} at dt = {est.dt:g} ns: {verdict}; "
-          f"fastest relaxation rate {est.fastest_rate:.4g} /ns, largest stable dt ≈ {est.dt_max:.4g} ns")
-    return EXIT_OK if est.stable else EXIT_UNSTABLE
+    return (f"spectral radius of the linearized step {est.spectral_radius:.4f} at dt = {est.dt:g} ns: {verdict}; "
+            f"fastest relaxation rate {est.fastest_rate:.4g} /ns, largest stable dt ≈ {est.dt_max:.4g} ns")
 
 
 def _plot(args):
@@ -130,6 +149,8 @@ def parser():
     q.set_defaults(func=_run)
     q = sub.add_parser("check", help="validate a configuration; print the stability and cost estimates")
     common(q)
+    q.add_argument("--probe-steps", type=int, default=20, metavar="N",
+                   help="thermal steps run before a second stability estimate (default 20; 0: none)")
     q.set_defaults(func=_check)
     q = sub.add_parser("resume", help="continue a run from its last checkpoint")
     q.add_argument("dir")

@@ -12,10 +12,18 @@ response and interpolation all included). Two power iterations follow:
   rate μ is stable for μΔt < 2, so Δt_max ≈ 2/μ_max; μ depends on Δt through the fluid's response
   over a step, so the estimate is iterated to a fixed point Δt = 2/μ_max(Δt). (On I − J the fluid's
   own modes, with eigenvalues 1 − a_k ≤ 1, would mask soft structures.)
+
+A smooth initial configuration can hide the stiffness that thermal roughness brings: once a
+membrane's vertices have moved normally by a fraction of their spacing, the vertex normals tilt
+and normal-only slip feels the stiff in-plane shear, and the fast rate grows by an order of
+magnitude within a few steps. :func:`probe_stability` therefore runs a short thermal probe from
+the initial state under the run guard and estimates again where it ends (docs/stability.md).
+A roughened configuration is not at an energy minimum, so ρ(J) there may exceed 1 slightly from
+physical relaxation away from a saddle; its verdict is the rate criterion Δt ≤ Δt_max.
 """
 
 from dataclasses import replace
-from typing import NamedTuple
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +31,7 @@ import numpy as np
 
 from sibm.fluid import fluid_coefficients
 from sibm.integrator import Model, Setup, State, step
+from sibm.run import DivergenceError, run_blocks
 
 
 class StabilityEstimate(NamedTuple):
@@ -92,3 +101,27 @@ def estimate_stability(setup: Setup, model: Model, X, rho: float, mu: float, ite
         rate = _power_iteration(jax.jit(displacement), (start_X,), iterations) / dt_max
         dt_max = 2.0 / rate
     return StabilityEstimate(float(setup.dt), radius, bool(radius <= 1.0 + tolerance), float(rate), float(dt_max))
+
+
+class ProbeResult(NamedTuple):
+    steps: int  # thermal steps run from the initial state
+    estimate: Optional[StabilityEstimate]  # at the configuration reached; None when the probe diverged
+    divergence: Optional[str]  # the guard's message when it diverged
+
+    @property
+    def stable(self) -> bool:
+        """The probe ran and Δt is within the rate limit Δt_max where it ended."""
+        return self.estimate is not None and self.estimate.dt <= self.estimate.dt_max
+
+
+def probe_stability(setup: Setup, model: Model, state: State, key, n_steps: int, rho: float, mu: float,
+                    status: Optional[Callable] = None, **options) -> ProbeResult:
+    """Run ``n_steps`` steps of the full (thermal) scheme from ``state``, checking the run guard
+    ``status`` after every step, then :func:`estimate_stability` (with ``options``) at the
+    configuration reached."""
+    try:
+        result = run_blocks(setup, model, state, key, n_steps, 1, lambda s: {}, records_per_block=n_steps,
+                            status=status, quiet=True)
+    except DivergenceError as error:
+        return ProbeResult(n_steps, None, str(error))
+    return ProbeResult(n_steps, estimate_stability(setup, model, result.state.X, rho, mu, **options), None)
