@@ -116,6 +116,9 @@ def _theory(args):
     result = {"particles": args.particles, "T": args.T, "sigma": args.sigma,
               "radius_nm": float(R), "volume_nm3": float(V),
               "pressure_amu_per_nm_ns2": float(theory.equilibrium_pressure(args.particles, kT, args.sigma))}
+    if args.vertices is not None:
+        result["vertices"] = args.vertices
+        result["radius_with_membrane_dof_nm"] = float(theory.discrete_equilibrium_radius(args.particles, args.vertices, kT, args.sigma))
     print(json.dumps(result, indent=2))
     return EXIT_OK
 
@@ -164,6 +167,8 @@ def parser():
     q.add_argument("--particles", type=int, required=True, help="number of solutes N_p")
     q.add_argument("--sigma", type=float, default=3088.2, help="surface tension, amu ns^-2 (Table 2)")
     q.add_argument("--T", type=float, default=311.16, help="temperature, K")
+    q.add_argument("--vertices", type=int, help="membrane vertices N_v: also the radius with their N_v − 1 "
+                   "degrees of freedom of scale (docs/theory.md)")
     q.set_defaults(func=_theory)
     q = sub.add_parser("bench", help="ms per step at standard sizes")
     q.add_argument("--sizes", type=int, nargs="+", default=[32, 64])

@@ -19,7 +19,7 @@ def plot_run(folder: Path) -> list[Path]:
 
     folder = Path(folder)
     config = load_config(folder / io.CONFIG)
-    series, _, _ = io.read_trajectory(folder)
+    series, snapshots, _ = io.read_trajectory(folder)
     t = series["time"]
     kT = units.BOLTZMANN * config.fluid.T
     path = folder / "plot.png"
@@ -31,10 +31,14 @@ def plot_run(folder: Path) -> list[Path]:
             lines = {f"{n // 2} dimers as N_p/2": n // 2, f"{n} monomers": n}
         a.plot(t, series["radius"], lw=0.8)
         b.plot(t, series["volume"], lw=0.8)
+        n_vertices = snapshots["membrane"].shape[1]
         for label, count in lines.items():
             R = theory.equilibrium_radius(count, kT, config.membrane.sigma) if count else np.nan
             a.axhline(R, ls="--", color="k", lw=0.8, label=f"(4.19), {label}: {R:.1f} nm")
             b.axhline(4 * np.pi / 3 * R**3, ls="--", color="k", lw=0.8)
+            R = theory.discrete_equilibrium_radius(count, n_vertices, kT, config.membrane.sigma)
+            a.axhline(R, ls=":", color="C2", lw=0.8, label=f"with the {n_vertices} vertices' entropy, {label}: {R:.1f} nm")
+            b.axhline(4 * np.pi / 3 * R**3, ls=":", color="C2", lw=0.8)
         if config.solutes.cut_time is not None:
             for ax in (a, b):
                 ax.axvline(config.solutes.cut_time, color="C3", ls=":", label="springs cut")

@@ -28,6 +28,25 @@ def equilibrium_radius(n_particles, kT, sigma):
     return np.sqrt(3.0 * kT * np.asarray(n_particles) / (8.0 * np.pi * sigma))
 
 
+def membrane_mean_area(n_vertices, kT, sigma):
+    """⟨A⟩ = (3/2)(N_v − 1) k_BT / σ: the exact equilibrium mean area of a closed triangulated
+    membrane of N_v vertices whose energy is σA (2.5) plus scale-invariant terms (bending (2.4),
+    shear (2.9); see (2.11)), free to change volume (a permeable membrane).
+
+    Write the vertex positions as centroid + s·Y with A(Y) = 1: the Jacobian is s^{3N_v − 4} and
+    only σA = σs² depends on s, so for every shape Y the area s² is Gamma distributed with shape
+    3(N_v − 1)/2 and scale k_BT/σ. The vertices act as N_v − 1 ideal particles (docs/theory.md).
+    """
+    return 1.5 * (np.asarray(n_vertices) - 1) * kT / sigma
+
+
+def discrete_equilibrium_radius(n_particles, n_vertices, kT, sigma):
+    """R = √(3 k_BT (N_p + N_v − 1) / (8πσ)): (4.19) with the membrane's own N_v − 1 degrees of
+    freedom of scale (:func:`membrane_mean_area`), for a sphere; approximate in that the solutes'
+    accessible volume is taken ∝ R³ and the area 4πR² (thermal roughness adds area)."""
+    return equilibrium_radius(np.asarray(n_particles) + np.asarray(n_vertices) - 1, kT, sigma)
+
+
 def equilibrium_pressure(n_particles, kT, sigma):
     """p = k_BT N_p / V at the equilibrium (4.19), eq. (4.20): (3/4π)(8πσ/3)^{3/2}(k_BT N_p)^{−1/2}.
 
