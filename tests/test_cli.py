@@ -208,6 +208,7 @@ def test_vesicle_and_well_runs_record_their_series_and_plot(tmp_path, extra, exp
     if "volume" in expected:
         assert abs(series["radius"][0] / 30.0 - 1) < 0.02
     assert main(["plot", str(out)]) == 0 and (out / "plot.png").exists()
+    assert main(["check", str(TINY), "--probe-steps", "5", *sets]) == 0  # stable, and a free solute sets no limit
     text = (out / "trajectory.xdmf").read_text()
     assert text.count("<Time Value=") == len(snapshots["time"]) and ("Triangle" in text) == (faces is not None)
     import xml.etree.ElementTree as ET

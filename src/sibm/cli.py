@@ -81,17 +81,19 @@ def _check(args):
             stable = False
         else:
             e = probe.estimate
-            print(f"stability after a thermal probe of {probe.steps} steps: fastest relaxation rate {e.fastest_rate:.4g} /ns, "
-                  f"largest stable dt ≈ {e.dt_max:.4g} ns: {'stable' if probe.stable else 'UNSTABLE'} at dt = {e.dt:g} ns "
-                  f"(spectral radius {e.spectral_radius:.4f})")
+            limit = (f"fastest relaxation rate {e.fastest_rate:.4g} /ns, largest stable dt ≈ {e.dt_max:.4g} ns"
+                     if e.fastest_rate > 0 else "no restoring force on the structure, no limit on dt")
+            print(f"stability after a thermal probe of {probe.steps} steps: {limit}: "
+                  f"{'stable' if probe.stable else 'UNSTABLE'} at dt = {e.dt:g} ns (spectral radius {e.spectral_radius:.4f})")
             stable = stable and probe.stable
     return EXIT_OK if stable else EXIT_UNSTABLE
 
 
 def _describe(est) -> str:
     verdict = "stable" if est.stable else "UNSTABLE"
-    return (f"spectral radius of the linearized step {est.spectral_radius:.4f} at dt = {est.dt:g} ns: {verdict}; "
-            f"fastest relaxation rate {est.fastest_rate:.4g} /ns, largest stable dt ≈ {est.dt_max:.4g} ns")
+    limit = (f"fastest relaxation rate {est.fastest_rate:.4g} /ns, largest stable dt ≈ {est.dt_max:.4g} ns"
+             if est.fastest_rate > 0 else "no restoring force on the structure here, so it sets no limit on dt")
+    return f"spectral radius of the linearized step {est.spectral_radius:.4f} at dt = {est.dt:g} ns: {verdict}; {limit}"
 
 
 def _plot(args):

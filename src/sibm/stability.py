@@ -38,7 +38,7 @@ class StabilityEstimate(NamedTuple):
     dt: float  # the time step examined
     spectral_radius: float  # ρ(J) at dt
     stable: bool  # ρ ≤ 1 + tolerance
-    fastest_rate: float  # μ_max at dt_max (1/ns)
+    fastest_rate: float  # μ_max at dt_max (1/ns); 0 when nothing restores the structure (dt_max = inf)
     dt_max: float  # largest stable Δt, 2/μ_max(Δt_max)
 
 
@@ -98,7 +98,10 @@ def estimate_stability(setup: Setup, model: Model, X, rho: float, mu: float, ite
             (dX,) = v
             return (dX - J_try((jnp.zeros_like(u0), dX))[1],)
 
-        rate = _power_iteration(jax.jit(displacement), (start_X,), iterations) / dt_max
+        displaced = _power_iteration(jax.jit(displacement), (start_X,), iterations)
+        if not displaced > 1e-12:  # no restoring force here (free solutes): the structure sets no limit
+            return StabilityEstimate(float(setup.dt), radius, bool(radius <= 1.0 + tolerance), 0.0, np.inf)
+        rate = displaced / dt_max
         dt_max = 2.0 / rate
     return StabilityEstimate(float(setup.dt), radius, bool(radius <= 1.0 + tolerance), float(rate), float(dt_max))
 
