@@ -81,9 +81,7 @@ def _check(args):
             stable = False
         else:
             e = probe.estimate
-            limit = (f"fastest relaxation rate {e.fastest_rate:.4g} /ns, largest stable dt ≈ {e.dt_max:.4g} ns"
-                     if e.fastest_rate > 0 else "no restoring force on the structure, no limit on dt")
-            print(f"stability after a thermal probe of {probe.steps} steps: {limit}: "
+            print(f"stability after a thermal probe of {probe.steps} steps: {_rate_limit(e)}: "
                   f"{'stable' if probe.stable else 'UNSTABLE'} at dt = {e.dt:g} ns (spectral radius {e.spectral_radius:.4f})")
             stable = stable and probe.stable
     return EXIT_OK if stable else EXIT_UNSTABLE
@@ -91,9 +89,13 @@ def _check(args):
 
 def _describe(est) -> str:
     verdict = "stable" if est.stable else "UNSTABLE"
-    limit = (f"fastest relaxation rate {est.fastest_rate:.4g} /ns, largest stable dt ≈ {est.dt_max:.4g} ns"
-             if est.fastest_rate > 0 else "no restoring force on the structure here, so it sets no limit on dt")
-    return f"spectral radius of the linearized step {est.spectral_radius:.4f} at dt = {est.dt:g} ns: {verdict}; {limit}"
+    return f"spectral radius of the linearized step {est.spectral_radius:.4f} at dt = {est.dt:g} ns: {verdict}; {_rate_limit(est)}"
+
+
+def _rate_limit(est) -> str:
+    if est.fastest_rate > 0:
+        return f"fastest relaxation rate {est.fastest_rate:.4g} /ns, largest stable dt ≈ {est.dt_max:.4g} ns"
+    return "no restoring force on the structure, so it sets no limit on dt"
 
 
 def _plot(args):

@@ -1,0 +1,69 @@
+"""The exact equilibrium area of a thermal triangulated membrane, ⟨σA⟩ = (3/2)(N_v − 1) k_BT.
+
+A 42-vertex icosphere (R₀ = 35 nm) in the fluctuating fluid (N = 16, L = 125 nm, Table 2 fluid),
+isotropic slip γ = 1e6, with tension σ (2.5) chosen so that (3/2)(N_v − 1)k_BT/σ is the area of a
+35 nm sphere, and optional bending and shear (both scale invariant, so the exact value does not
+change: docs/theory.md). The area is recorded every 10 steps and the first fifth of the run is
+dropped. With tension only the scheme reproduces the exact value at Δt = 1 ns; with stiff bending
+and shear the explicit step overshoots, by an amount that shrinks with Δt.
+
+Run: ``python examples/membrane_area.py`` (tension only, Δt = 1 ns, 20 000 steps), or e.g.
+``python examples/membrane_area.py --kappa-b 5e6 --kappa-s 1e5 --dt 0.25 --steps 40000``.
+"""
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sibm.fluid import fluid_coefficients
+from sibm.grid import Grid
+from sibm.integrator import Model, Setup, initial_state, simulate
+from sibm.membrane import reference_geometry
+from sibm.mesh import icosphere, total_area
+from sibm.model import System, SystemParams
+from sibm.statistics import mean_stderr
+from sibm.theory import membrane_mean_area
+from sibm.units import BOLTZMANN, DENSITY, TEMPERATURE, VISCOSITY
+
+KT = BOLTZMANN * TEMPERATURE
+
+
+def mean_area(kappa_b=0.0, kappa_s=0.0, dt=1.0, steps=20_000, seed=0, radius=35.0, gamma=1e6):
+    """(estimate of ⟨σA⟩/k_BT, the exact (3/2)(N_v − 1))."""
+    grid = Grid(16, 125.0)
+    V, mesh = icosphere(1)
+    n = len(V)
+    sigma = 1.5 * (n - 1) * KT / (4 * np.pi * radius**2)
+    X = grid.L / 2 + radius * V
+    system = System(n_membrane=n, n_solutes=0, kernel_width=grid.h, L=grid.L)
+    params = SystemParams(mesh=mesh, reference=reference_geometry(jnp.asarray(X), mesh),
+                          kappa_b=kappa_b, kappa_s=kappa_s, sigma=sigma)
+    setup = Setup(grid=grid, dt=dt, kT=KT, kernel_width=grid.h, force=system)
+    model = Model(fluid_coefficients(grid, DENSITY, VISCOSITY, KT, dt), jnp.full(n, 1 / gamma), params)
+    _, areas, _ = simulate(setup, model, initial_state(grid, jnp.asarray(X)), jax.random.key(seed), steps // 10, 10,
+                           lambda s: total_area(s.X, mesh))
+    areas = np.asarray(areas)
+    if not np.all(np.isfinite(areas)):
+        raise FloatingPointError("the membrane area became non-finite")
+    return mean_stderr(sigma * areas[len(areas) // 5:] / KT), float(sigma * membrane_mean_area(n, KT, sigma) / KT)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--kappa-b", type=float, default=0.0, help="bending modulus, amu nm² ns⁻² (default 0)")
+    parser.add_argument("--kappa-s", type=float, default=0.0, help="shear modulus, amu ns⁻² (default 0)")
+    parser.add_argument("--dt", type=float, default=1.0, help="time step, ns (default 1)")
+    parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    est, exact = mean_area(args.kappa_b, args.kappa_s, args.dt, args.steps, args.seed)
+    print(f"<sigma A>/kT = {est.mean:.2f} ± {est.stderr:.2f} (tau_int = {est.tau_int:.1f} records) against the exact "
+          f"{exact:.1f} ({(est.mean - exact) / est.stderr:+.1f} standard errors); {time.perf_counter() - start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
