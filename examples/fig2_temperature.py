@@ -28,9 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import sibm  # noqa: F401  (float64)
-from sibm.fluid import equilibrium_velocity, fluid_coefficients
+from sibm.energy import ImmersedSystem
+from sibm.fluid import equilibrium_velocity
 from sibm.grid import Grid, in_K, unique_mode_mask
-from sibm.integrator import Model, Setup, initial_state, simulate
+from sibm.integrator import Fluid, make_stepper, simulate
 from sibm.observables import modal_temperature, temperature
 from sibm.statistics import mean_stderr
 from sibm.units import BOLTZMANN, DENSITY, TEMPERATURE, VISCOSITY
@@ -68,19 +69,19 @@ def main(argv=None):
     X = np.concatenate([membrane, solutes])
     slip_mobility = np.concatenate([np.full(642, 1 / 5e6), np.full(100, 1 / (6 * np.pi * VISCOSITY * 1.0))])
 
-    # Problem
-    setup = Setup(grid=grid, dt=dt, kT=kT, kernel_width=grid.h)
-    model = Model(fluid_coefficients(grid, DENSITY, VISCOSITY, kT, dt), jnp.asarray(slip_mobility))
+    # Problem: free points (no energy terms), each with its slip mobility
+    system = ImmersedSystem(0, len(X), terms=(), mobility=jnp.asarray(slip_mobility))
+    stepper = make_stepper(Fluid(grid, DENSITY, VISCOSITY, kT, grid.h), system, dt)
     key, key_initial = jax.random.split(jax.random.key(args.seed))
     u0 = None
     if args.start == "equilibrium":
-        u0 = equilibrium_velocity(model.fluid, key_initial, grid, DENSITY, kT)
-    state = initial_state(grid, X, u0)
+        u0 = equilibrium_velocity(stepper.coefficients, key_initial, grid, DENSITY, kT)
+    state = stepper.init(X, u0)
 
-    def observe(s):
+    def observe(stepper, s):
         return temperature(s.u_hat, grid, DENSITY)
 
-    def accumulate(s):
+    def accumulate(stepper, s):
         return modal_temperature(s.u_hat, grid, DENSITY)
 
     # Main loop, in blocks so that progress can be shown
@@ -89,7 +90,7 @@ def main(argv=None):
     start = time.perf_counter()
     while done < args.steps:
         n = min(block, args.steps - done)
-        state, records, acc = simulate(setup, model, state, key, n, 1, observe, accumulate)
+        state, records, acc = simulate(stepper, state, key, n, 1, observe, accumulate)
         temperatures.append(np.asarray(records))
         modal_sum = modal_sum + np.asarray(acc)
         done += n

@@ -18,12 +18,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm.fluid import fluid_coefficients
+from sibm import terms
+from sibm.energy import ImmersedSystem, Term
 from sibm.grid import Grid
-from sibm.integrator import Model, Setup, initial_state, simulate
+from sibm.integrator import Fluid, make_stepper, simulate
 from sibm.membrane import reference_geometry
 from sibm.mesh import icosphere, total_area
-from sibm.model import System, SystemParams
 from sibm.statistics import mean_stderr
 from sibm.theory import membrane_mean_area
 from sibm.units import BOLTZMANN, DENSITY, TEMPERATURE, VISCOSITY
@@ -38,13 +38,16 @@ def mean_area(kappa_b=0.0, kappa_s=0.0, dt=1.0, steps=20_000, seed=0, radius=35.
     n = len(V)
     sigma = 1.5 * (n - 1) * KT / (4 * np.pi * radius**2)
     X = grid.L / 2 + radius * V
-    system = System(n_membrane=n, n_solutes=0, kernel_width=grid.h, L=grid.L)
-    params = SystemParams(mesh=mesh, reference=reference_geometry(jnp.asarray(X), mesh),
-                          kappa_b=kappa_b, kappa_s=kappa_s, sigma=sigma)
-    setup = Setup(grid=grid, dt=dt, kT=KT, kernel_width=grid.h, force=system)
-    model = Model(fluid_coefficients(grid, DENSITY, VISCOSITY, KT, dt), jnp.full(n, 1 / gamma), params)
-    _, areas, _ = simulate(setup, model, initial_state(grid, jnp.asarray(X)), jax.random.key(seed), steps // 10, 10,
-                           lambda s: total_area(s.X, mesh))
+    reference = reference_geometry(jnp.asarray(X), mesh)
+    energy = (Term("bending", terms.bending, {"mesh": mesh, "kappa_b": kappa_b}),
+              Term("tension", terms.tension, {"mesh": mesh, "sigma": sigma}),
+              Term("shear", terms.shear, {"mesh": mesh, "kappa_s": kappa_s, "reference": reference}))
+    # a term with a zero modulus adds nothing to the energy or the forces: left out (as sibm.terms does)
+    energy = tuple(term for term, modulus in zip(energy, (kappa_b, sigma, kappa_s)) if modulus != 0)
+    system = ImmersedSystem(n, 0, terms=energy, mobility=jnp.full(n, 1 / gamma), mesh=mesh)
+    stepper = make_stepper(Fluid(grid, DENSITY, VISCOSITY, KT, grid.h), system, dt)
+    _, areas, _ = simulate(stepper, stepper.init(jnp.asarray(X)), jax.random.key(seed), steps // 10, 10,
+                           lambda st, s: total_area(s.X, mesh))
     areas = np.asarray(areas)
     if not np.all(np.isfinite(areas)):
         raise FloatingPointError("the membrane area became non-finite")

@@ -19,22 +19,18 @@ import json
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import sibm  # noqa: F401  (float64)
-from sibm.fluid import equilibrium_velocity, fluid_coefficients
-from sibm.grid import Grid
-from sibm.integrator import Model, Setup, initial_state
+from sibm.builder import build
+from sibm.config import ConfigError, parse_config
+from sibm.fluid import equilibrium_velocity
 from sibm.kernel import phi
-from sibm.model import System, SystemParams
 from sibm.observables import temperature, wall_pressure
-from sibm.run import DivergenceError, run_blocks, system_status
-from sibm.solutes import well_strength_for_barrier
+from sibm.run import BlockRunner, DivergenceError, ProgressPrinter
 from sibm.statistics import mean_stderr
 from sibm.theory import soft_well_wall_pressure, van_t_hoff_pressure
-from sibm.units import BOLTZMANN, DENSITY, TEMPERATURE, VISCOSITY
+from sibm.units import BOLTZMANN, TEMPERATURE, VISCOSITY
 
 
 def boltzmann_positions(rng, n, center, R, strength, c, kT):
@@ -64,38 +60,40 @@ def main(argv=None):
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
 
-    # Parameters
+    # Parameters (Table 2 fluid, the config's defaults) and the problem: the solutes, the well (4.8)
+    # (λ set by the barrier) and the run guard, as `sibm run` builds them from this config
     T, dt = TEMPERATURE, 1.0
     kT = BOLTZMANN * T
-    grid = Grid(args.N, args.L)
-    c = grid.h
-    center = np.full(3, args.L / 2)
-    strength = float(well_strength_for_barrier(args.barrier * kT, c))
+    try:
+        config = parse_config({
+            "seed": args.seed, "grid": {"N": args.N, "L": args.L}, "time": {"dt": dt, "steps": args.steps},
+            "fluid": {"T": T}, "confinement": {"kind": "sphere", "radius": args.radius},
+            "solutes": {"count": args.particles, "stokes_radius": args.stokes_radius, "barrier_kT": args.barrier},
+        })
+    except ConfigError as error:
+        parser.error(str(error))
+    sim = build(config)
+    stepper, grid, c = sim.stepper, sim.fluid.grid, sim.fluid.kernel_width
+    well = sim.system.term("interaction").params
+    center, strength = np.asarray(well["center"]), float(well["strength"])
     gamma = 6 * np.pi * VISCOSITY * args.stokes_radius
-
-    # Problem
-    system = System(n_membrane=0, n_solutes=args.particles, kernel_width=c, L=args.L, confinement="sphere")
-    params = SystemParams(well_center=jnp.asarray(center), well_radius=args.radius, well_strength=strength)
-    setup = Setup(grid=grid, dt=dt, kT=kT, kernel_width=c, force=system)
-    coeffs = fluid_coefficients(grid, DENSITY, VISCOSITY, kT, dt)
-    model = Model(coeffs, jnp.full(args.particles, 1 / gamma), params)
+    # solutes from the Boltzmann distribution of the well, fluid from its equilibrium law
     rng = np.random.default_rng(args.seed)
     X0 = boltzmann_positions(rng, args.particles, center, args.radius, strength, c, kT)
-    key, key_initial = jax.random.split(jax.random.key(args.seed))
-    state = initial_state(grid, X0, equilibrium_velocity(coeffs, key_initial, grid, DENSITY, kT))
+    state = stepper.init(X0, equilibrium_velocity(stepper.coefficients, sim.key_initial, grid, sim.fluid.rho, kT))
 
-    def observe(s):
-        return {"wall_pressure": wall_pressure(s.X, params.well_center, args.radius, strength, c),
-                "temperature": temperature(s.u_hat, grid, DENSITY)}
-
-    def status(s):
-        return system_status(system, params, s, escape_margin=2 * c)
+    def observe(stepper, s):
+        p = stepper.system.term("interaction").params
+        return {"wall_pressure": wall_pressure(stepper.system.split(s.X).solutes, p["center"], p["radius"],
+                                               p["strength"], p["c"]),
+                "temperature": temperature(s.u_hat, grid, sim.fluid.rho)}
 
     # Main loop
     start = time.perf_counter()
+    runner = BlockRunner(stepper, sim.key, observe, 1, sim.status, sim.messages)
+    progress = ProgressPrinter(args.steps, 0, enabled=not args.quiet, label="sec42: step")
     try:
-        state, series, _ = run_blocks(setup, model, state, key, args.steps, 1, observe, records_per_block=500,
-                                   status=status, quiet=args.quiet, progress_name="sec42")
+        state, series, _ = runner.records(state, args.steps, per_block=500, progress=progress)
     except DivergenceError as error:
         raise SystemExit(f"stopped: {error}")
     wall = time.perf_counter() - start

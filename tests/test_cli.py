@@ -179,19 +179,6 @@ def test_killed_run_stays_readable_and_resumes(tmp_path, sig):
     _assert_same_run(out, reference)
 
 
-def test_every_config_key_is_documented_and_every_example_validates():
-    from sibm.config import RunConfig
-
-    text = (ROOT / "docs" / "parameters.md").read_text()
-    cfg = RunConfig()
-    for section, field in RunConfig.model_fields.items():
-        keys = [section] if section == "seed" else [f"{section}.{k}" for k in type(getattr(cfg, section)).model_fields]
-        for key in keys:
-            assert f"`{key}`" in text, key
-    for path in sorted((ROOT / "examples").glob("*.toml")):
-        load_config(path)
-
-
 @pytest.mark.parametrize("extra, expected", [
     (["membrane.enabled=true", "membrane.subdivisions=2", "membrane.radius=30.0", "membrane.gamma=5e8",
       "membrane.kappa_s=2.5871e6", "solutes.count=6", "confinement.kind=membrane"],

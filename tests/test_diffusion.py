@@ -5,9 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sibm.fluid import equilibrium_velocity, fluid_coefficients
+from sibm.energy import ImmersedSystem
+from sibm.fluid import equilibrium_velocity
 from sibm.grid import Grid
-from sibm.integrator import Model, Setup, initial_state, simulate
+from sibm.integrator import Fluid, make_stepper, simulate
 from sibm.kernel import phi
 from sibm.units import BOLTZMANN, DENSITY, TEMPERATURE, VISCOSITY
 
@@ -54,14 +55,13 @@ def expected_fluid_msd(grid, t, c, rng):
 def test_free_solute_diffusion(stokes_radius):
     n_points, n_steps, block = 200, 1200, 40
     mobility = 0.0 if stokes_radius is None else 1 / (6 * np.pi * VISCOSITY * stokes_radius)
-    setup = Setup(grid=GRID, dt=1.0, kT=KT, kernel_width=GRID.h)
-    coeffs = fluid_coefficients(GRID, DENSITY, VISCOSITY, KT, 1.0)
-    model = Model(coeffs, jnp.full(n_points, mobility))
+    system = ImmersedSystem(0, n_points, terms=(), mobility=jnp.full(n_points, mobility))  # free solutes
+    stepper = make_stepper(Fluid(GRID, DENSITY, VISCOSITY, KT, GRID.h), system, 1.0)
     rng = np.random.default_rng(0 if stokes_radius is None else 1)
     X0 = rng.uniform(0, GRID.L, size=(n_points, 3))
     key, key0 = jax.random.split(jax.random.key(3))
-    state = initial_state(GRID, X0, equilibrium_velocity(coeffs, key0, GRID, DENSITY, KT))
-    _, X, _ = simulate(setup, model, state, key, n_steps // block + 1, block, lambda s: s.X)
+    state = stepper.init(X0, equilibrium_velocity(stepper.coefficients, key0, GRID, DENSITY, KT))
+    _, X, _ = simulate(stepper, state, key, n_steps // block + 1, block, lambda st, s: s.X)
     X = np.asarray(X)  # positions every `block` steps
     msd_per_block = np.mean(np.sum((X[1:] - X[:-1]) ** 2, axis=-1), axis=1)  # one mean per block
     measured = msd_per_block.mean()

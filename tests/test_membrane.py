@@ -8,12 +8,10 @@ import pytest
 from sibm.membrane import (
     area_energy,
     bending_energy,
-    forces,
     integrated_mean_curvature,
     reference_geometry,
     shear_energy,
     shear_stretch_invariant,
-    sum_energies,
     tension_energy,
 )
 from sibm.mesh import Mesh, face_areas, icosphere, mixed_voronoi_areas, total_area, vertex_areas
@@ -124,34 +122,10 @@ def test_simple_shear_energy_is_half_modulus_gamma_squared_area(gamma):
     assert abs(energy - 0.5 * KAPPA_S * gamma**2 * A0) < 1e-12 * KAPPA_S * A0
 
 
-# --- forces ---------------------------------------------------------------------------------------
+# --- forces (finite differences, net force and torque: tests/test_terms.py, for every term) --------
 
-@pytest.mark.parametrize("name", ["bending", "tension", "shear", "area m=2"])
-def test_forces_match_central_differences(name):
-    V, X, mesh = _deformed_sphere(seed=6)
-    energy = _energies(mesh, reference_geometry(V, mesh))[name]
-    F = np.asarray(forces(energy)(X))
-    rng = np.random.default_rng(7)
-    for _ in range(5):
-        d = rng.normal(size=X.shape)
-        eps = 1e-5
-        fd = (float(energy(X + eps * d)) - float(energy(X - eps * d))) / (2 * eps)
-        assert abs(fd + np.sum(F * d)) < 1e-7 * np.abs(F).sum() * np.abs(d).max()
-    # and componentwise on a few vertices
-    for i, a in [(0, 0), (17, 1), (100, 2)]:
-        e = np.zeros_like(X)
-        e[i, a] = 1e-6
-        fd = (float(energy(X + e)) - float(energy(X - e))) / 2e-6
-        assert abs(fd + F[i, a]) < 1e-6 * np.abs(F).max()
-
-
-@pytest.mark.parametrize("name", ["bending", "tension", "shear", "area m=2"])
-def test_forces_have_zero_net_force_and_torque(name):
-    V, X, mesh = _deformed_sphere(seed=8)
-    F = np.asarray(forces(_energies(mesh, reference_geometry(V, mesh))[name])(X))
-    scale = np.abs(F).sum() * np.abs(X).max()
-    np.testing.assert_allclose(F.sum(axis=0), 0.0, atol=1e-13 * scale)
-    np.testing.assert_allclose(np.cross(X, F).sum(axis=0), 0.0, atol=1e-13 * scale)
+def forces(energy):
+    return lambda X: -jax.grad(energy)(X)
 
 
 def test_virial_of_scale_invariant_and_tension_energies():
@@ -164,14 +138,6 @@ def test_virial_of_scale_invariant_and_tension_energies():
         assert abs(np.sum(X * F)) < 1e-12 * scale(F)
     F = np.asarray(forces(e["tension"])(X))
     assert abs(np.sum(X * F) + 2 * SIGMA * float(total_area(X, mesh))) < 1e-12 * scale(F)
-
-
-def test_sum_of_energies_and_forces():
-    V, X, mesh = _deformed_sphere(seed=10)
-    e = _energies(mesh, reference_geometry(V, mesh))
-    total = sum_energies(e.values())
-    assert abs(float(total(X)) - sum(float(f(X)) for f in e.values())) < 1e-12 * abs(float(total(X)))
-    np.testing.assert_allclose(forces(total)(X), sum(np.asarray(forces(f)(X)) for f in e.values()), atol=1e-10)
 
 
 def test_laplace_law_on_sphere():

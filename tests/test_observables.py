@@ -5,14 +5,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm.fluid import fluid_coefficients
+from sibm import terms
+from sibm.energy import ImmersedSystem, Term
 from sibm.grid import Grid
-from sibm.integrator import Model, Setup, initial_state, pressure_field
+from sibm.integrator import Fluid, make_stepper
 from sibm.kernel import phi_prime
-from sibm.membrane import reference_geometry
 from sibm.mesh import icosphere
-from sibm.model import System, SystemParams
-from sibm.observables import centroid, effective_radius, membrane_volume, pressure_jump, wall_pressure
+from sibm.observables import centroid, membrane_volume, pressure_field, pressure_jump, wall_pressure
+from sibm.theory import sphere_radius
 
 
 def test_wall_pressure_of_one_particle():
@@ -29,7 +29,7 @@ def test_volume_radius_centroid_of_sphere():
     V, mesh = icosphere(5)
     X = 40.0 * V + np.array([5.0, 6.0, 7.0])
     vol = membrane_volume(jnp.asarray(X), mesh)
-    assert abs(float(effective_radius(vol)) / 40.0 - 1) < 2e-4
+    assert abs(float(sphere_radius(vol)) / 40.0 - 1) < 2e-4
     np.testing.assert_allclose(centroid(jnp.asarray(X)), [5.0, 6.0, 7.0], atol=1e-12)
 
 
@@ -42,11 +42,10 @@ def test_pressure_jump_of_a_tense_sphere_is_laplace():
         V, mesh = icosphere(level)
         R, sigma = 40.0, 3.0
         X = grid.L / 2 + 0.37 + R * V  # off the grid symmetry
-        system = System(n_membrane=len(V), n_solutes=0, kernel_width=grid.h, L=grid.L)
-        params = SystemParams(mesh=mesh, sigma=sigma, reference=reference_geometry(jnp.asarray(X), mesh))
-        setup = Setup(grid=grid, dt=1.0, kT=0.0, kernel_width=grid.h, thermal=False, force=system)
-        model = Model(fluid_coefficients(grid, 1.0, 1.0, 0.0, 1.0), jnp.zeros(len(V)), params)
-        p = pressure_field(setup, model, initial_state(grid, X))
+        system = ImmersedSystem(len(V), 0, terms=(Term("tension", terms.tension, {"mesh": mesh, "sigma": sigma}),),
+                                mobility=jnp.zeros(len(V)), mesh=mesh)
+        stepper = make_stepper(Fluid(grid, 1.0, 1.0, 0.0, grid.h, thermal=False), system, 1.0)
+        p = pressure_field(stepper, stepper.init(X))
         jump = float(pressure_jump(p, centroid(jnp.asarray(X)), grid, grid.h))
         errors.append(abs(jump / (2 * sigma / R) - 1))
     assert errors[0] < 5e-3 and errors[1] < errors[0], errors  # measured 9.5e-4 and 1.7e-4

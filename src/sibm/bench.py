@@ -7,9 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm.coupling import interpolate, make_stencil, spread
-from sibm.fluid import draw_noise, fluid_coefficients, fluid_step
+from sibm.energy import ImmersedSystem
+from sibm.fluid import draw_noise, fluid_step
 from sibm.grid import Grid, to_physical, to_spectral
-from sibm.integrator import Model, Setup, advance, initial_state
+from sibm.integrator import Fluid, advance, make_stepper
 from sibm.units import BOLTZMANN, DENSITY, TEMPERATURE, VISCOSITY
 
 
@@ -36,18 +37,19 @@ def bench_size(N, n_points, repeat, steps_per_call=10, parts=True):
     field = jnp.asarray(rng.normal(size=(3,) + grid.physical_shape))
     field_hat = to_spectral(field, grid)
     c = grid.h
-    setup = Setup(grid=grid, dt=1.0, kT=kT, kernel_width=c)
-    model = Model(fluid_coefficients(grid, DENSITY, VISCOSITY, kT, 1.0), jnp.full(n_points, 1e-7))
-    noise = draw_noise(model.fluid, key, grid)
-    state = initial_state(grid, X)
-    run = jax.jit(lambda s: advance(setup, model, s, key, steps_per_call))
+    system = ImmersedSystem(0, n_points, terms=(), mobility=jnp.full(n_points, 1e-7))  # free points, no forces
+    stepper = make_stepper(Fluid(grid, DENSITY, VISCOSITY, kT, c), system, 1.0)
+    coefficients = stepper.coefficients
+    noise = draw_noise(coefficients, key, grid)
+    state = stepper.init(X)
+    run = jax.jit(lambda s: advance(stepper, s, key, steps_per_call))
     out = {"step (total)": timed(run, state, repeat=repeat) / steps_per_call}
     if parts:
         out.update({
             "forward FFT, 3 fields": timed(jax.jit(lambda f: to_spectral(f, grid)), field, repeat=repeat),
             "inverse FFT, 3 fields": timed(jax.jit(lambda f: to_physical(f, grid)), field_hat, repeat=repeat),
-            "noise (Ξ̂ and the c₂ draw)": timed(jax.jit(lambda k: draw_noise(model.fluid, k, grid)), key, repeat=repeat),
-            "fluid update (3.52)-(3.60)": timed(jax.jit(lambda u, f, w: fluid_step(model.fluid, u, f, w)),
+            "noise (Ξ̂ and the c₂ draw)": timed(jax.jit(lambda k: draw_noise(coefficients, k, grid)), key, repeat=repeat),
+            "fluid update (3.52)-(3.60)": timed(jax.jit(lambda u, f, w: fluid_step(coefficients, u, f, w)),
                                                 field_hat, field_hat, noise, repeat=repeat),
             "stencil": timed(jax.jit(lambda x: make_stencil(x, grid, c)), X, repeat=repeat),
             "spread + drift": timed(jax.jit(lambda x, f: spread(make_stencil(x, grid, c), f, grid, kT)), X, F, repeat=repeat),

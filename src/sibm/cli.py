@@ -1,46 +1,36 @@
 """The ``sibm`` command line (also ``python -m sibm``).
 
-Exit codes: 0 success; 1 the run stopped because it diverged (the guard kept the last good state);
-2 bad input (config, file or folder), nothing written; 3 ``sibm check``: the time step is unstable;
-130 interrupted by SIGINT (a checkpoint was written; ``sibm resume`` continues).
+Exit codes (docs/output.md): 0 done; 1 the run stopped because it diverged (the guard kept the
+last good state); 2 bad input (config, file, folder, or a folder in use), nothing written; 3
+``sibm check``: the time step is unstable; 70 internal error (a bug: one line on stderr, the
+traceback in sibm-error.log); 130 interrupted by SIGINT (a checkpoint was written; ``sibm resume``
+continues).
 """
 
 import argparse
 import json
 import sys
+import traceback
 from pathlib import Path
 
-from sibm.config import ConfigError, load_config, to_toml
-from sibm.simulation import EXIT_BAD_INPUT, EXIT_OK, EXIT_UNSTABLE
+from sibm.config import ConfigError, load_config
+
+EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_UNSTABLE, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 70, 130
+EXIT_CODES = {"done": EXIT_OK, "diverged": EXIT_DIVERGED, "interrupted": EXIT_INTERRUPTED}
 
 
 def _run(args):
-    from sibm import simulation
+    from sibm import runfolder
 
     config = load_config(args.config, args.set)
     out = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
-    if (out / "config.toml").exists():
-        raise ConfigError(f"--out {str(out)!r}: already holds a run; use `sibm resume {out}` or another --out")
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {str(out)!r}: exists and is not a folder")
-    simulation.build(config)  # every input check (files, positions, mesh) before anything is written
-    return simulation.start(config, out, quiet=args.quiet)
+    return EXIT_CODES[runfolder.start(config, out, quiet=args.quiet).value]
 
 
 def _resume(args):
-    from sibm import io, simulation
+    from sibm import runfolder
 
-    folder = Path(args.dir)
-    if not (folder / io.CONFIG).exists() or not (folder / io.CHECKPOINT).exists():
-        raise ConfigError(f"{str(folder)!r}: not a run folder with a checkpoint (config.toml and checkpoint.npz)")
-    config = load_config(folder / io.CONFIG)
-    if args.steps is not None:
-        if args.steps < 1:
-            raise ConfigError(f"--steps {args.steps}: must be ≥ 1")
-        step = int(io.load_checkpoint(folder)["step"])
-        config.time.steps = step + args.steps
-        io.atomic_write_bytes(folder / io.CONFIG, lambda f: f.write(to_toml(config).encode()))
-    return simulation.resume(config, folder, quiet=args.quiet)
+    return EXIT_CODES[runfolder.resume(Path(args.dir), args.steps, quiet=args.quiet).value]
 
 
 def _check(args):
@@ -48,34 +38,34 @@ def _check(args):
 
     import jax
 
-    from sibm import simulation
+    from sibm.builder import build
     from sibm.integrator import advance
     from sibm.stability import estimate_stability, probe_stability
 
     if args.probe_steps < 0:
         raise ConfigError(f"--probe-steps {args.probe_steps}: must be 0 (no probe) or a positive number of steps")
     config = load_config(args.config, args.set)
-    sim = simulation.build(config)
+    sim = build(config)
     print(f"config {args.config}: valid")
     print(f"grid N = {config.grid.N}, L = {config.grid.L:g} nm, h = {config.h:.4g} nm, c = {config.c:.4g} nm; "
           f"{sim.system.n_membrane} membrane vertices, {sim.system.n_solutes} solutes; dt = {config.time.dt:g} ns, "
           f"{config.time.steps} steps")
+    print("energy terms: " + (", ".join(t.name for t in sim.system.terms) or "none"))
     state = sim.initial_state()
-    run = jax.jit(lambda s: advance(sim.setup, sim.model, s, sim.key, 5))
-    jax.block_until_ready(run(state))
+    run = jax.jit(lambda st, s: advance(st, s, sim.key, 5))
+    jax.block_until_ready(run(sim.stepper, state))
     t0 = time.perf_counter()
-    jax.block_until_ready(run(state))
+    jax.block_until_ready(run(sim.stepper, state))
     per_step = (time.perf_counter() - t0) / 5
     print(f"cost: {1e3 * per_step:.1f} ms per step here, about {per_step * config.time.steps / 60:.1f} min for the run")
-    if sim.setup.force is None:
+    if not sim.system.terms:
         print("stability: no forces, the fluid integrator is unconditionally stable")
         return EXIT_OK
-    est = estimate_stability(sim.setup, sim.model, sim.X0, config.fluid.rho, config.fluid.mu)
+    est = estimate_stability(sim.stepper, sim.X0)
     stable = est.stable
     print(f"stability: {_describe(est)} at the initial configuration")
     if config.fluid.thermal and args.probe_steps > 0:
-        probe = probe_stability(sim.setup, sim.model, state, sim.key, args.probe_steps, config.fluid.rho,
-                                config.fluid.mu, status=sim.status)
+        probe = probe_stability(sim.stepper, state, sim.key, args.probe_steps, sim.status, sim.messages)
         if probe.estimate is None:
             print(f"stability: UNSTABLE: a thermal probe of {probe.steps} steps diverged: {probe.divergence}")
             stable = False
@@ -104,9 +94,20 @@ def _plot(args):
     folder = Path(args.dir)
     if not (folder / "trajectory.h5").exists():
         raise ConfigError(f"{str(folder)!r}: no trajectory.h5 to plot")
-    for path in plot_run(folder):
+    try:
+        paths = plot_run(folder)
+    except OSError as error:  # h5py reports a damaged file as OSError
+        raise ConfigError(f"{str(folder / 'trajectory.h5')!r}: cannot be read ({error})") from None
+    for path in paths:
         print(f"wrote {path}")
     return EXIT_OK
+
+
+def _positive(name, value):
+    import math
+
+    if not math.isfinite(value) or value <= 0:
+        raise ConfigError(f"{name} {value!r}: must be a positive finite number")
 
 
 def _theory(args):
@@ -114,6 +115,12 @@ def _theory(args):
 
     from sibm import theory, units
 
+    if args.particles < 1:
+        raise ConfigError(f"--particles {args.particles}: must be ≥ 1")
+    if args.vertices is not None and args.vertices < 4:
+        raise ConfigError(f"--vertices {args.vertices}: a closed mesh has at least 4 vertices")
+    _positive("--sigma", args.sigma)
+    _positive("--T", args.T)
     kT = units.BOLTZMANN * args.T
     R = theory.equilibrium_radius(args.particles, kT, args.sigma)
     V = 4 * np.pi / 3 * R**3
@@ -127,11 +134,23 @@ def _theory(args):
     return EXIT_OK
 
 
+def _parameters(args):
+    from sibm.config import parameters_markdown
+
+    print(parameters_markdown(), end="")
+    return EXIT_OK
+
+
 def _bench(args):
     import os
 
     import jax
 
+    for N in args.sizes:
+        if N < 8 or N % 2:
+            raise ConfigError(f"--sizes {N}: grid sizes must be even integers ≥ 8")
+    if args.points < 0 or args.repeat < 1:
+        raise ConfigError(f"--points {args.points} --repeat {args.repeat}: need points ≥ 0 and repeat ≥ 1")
     from sibm.bench import bench_size, table
 
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs; {args.points} points; ms")
@@ -140,8 +159,10 @@ def _bench(args):
 
 
 def parser():
+    from sibm import units
+
     p = argparse.ArgumentParser(prog="sibm", description="Stochastic immersed boundary method (Wu, Fai, Atzberger & Peskin 2015).",
-                                epilog="exit codes: 0 ok, 1 diverged, 2 bad input, 3 unstable (check), 130 interrupted")
+                                epilog="exit codes: 0 done, 1 diverged, 2 bad input, 3 unstable (check), 70 internal error, 130 interrupted")
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(q, config=True):
@@ -169,17 +190,27 @@ def parser():
     q.set_defaults(func=_plot)
     q = sub.add_parser("theory", help="theoretical equilibrium radius, volume and pressure (4.19)-(4.20)")
     q.add_argument("--particles", type=int, required=True, help="number of solutes N_p")
-    q.add_argument("--sigma", type=float, default=3088.2, help="surface tension, amu ns^-2 (Table 2)")
-    q.add_argument("--T", type=float, default=311.16, help="temperature, K")
+    q.add_argument("--sigma", type=float, default=units.SURFACE_TENSION, help="surface tension, amu ns^-2 (Table 2)")
+    q.add_argument("--T", type=float, default=units.TEMPERATURE, help="temperature, K (Table 2)")
     q.add_argument("--vertices", type=int, help="membrane vertices N_v: also the radius with their N_v − 1 "
                    "degrees of freedom of scale (docs/theory.md)")
     q.set_defaults(func=_theory)
+    q = sub.add_parser("parameters", help="print docs/parameters.md: every config key, its meaning and default")
+    q.set_defaults(func=_parameters)
     q = sub.add_parser("bench", help="ms per step at standard sizes")
     q.add_argument("--sizes", type=int, nargs="+", default=[32, 64])
     q.add_argument("--points", type=int, default=742)
     q.add_argument("--repeat", type=int, default=5)
     q.set_defaults(func=_bench)
     return p
+
+
+def _error_log(args) -> Path:
+    """Where an internal error's traceback goes: the run folder when there is one, else the cwd."""
+    folder = getattr(args, "dir", None) or getattr(args, "out", None)
+    if folder and Path(folder).is_dir():
+        return Path(folder) / "sibm-error.log"
+    return Path("sibm-error.log")
 
 
 def main(argv=None) -> int:
@@ -189,6 +220,18 @@ def main(argv=None) -> int:
     except ConfigError as error:
         print(f"sibm: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("sibm: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as error:  # a bug: one line here, the traceback in a log file
+        log = _error_log(args)
+        try:
+            log.write_text(traceback.format_exc())
+            where = f"traceback in {log}"
+        except OSError:
+            where = "traceback could not be written"
+        print(f"sibm: internal error: {type(error).__name__}: {error} ({where}); please report it", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

@@ -1,14 +1,16 @@
-"""Run configuration: a pydantic schema read from TOML, with the keys of DESIGN.md and the paper's
-units (nm, ns, amu, K). Every default is written out into the run folder's resolved ``config.toml``.
+"""Run configuration: a pydantic schema read from TOML, with the paper's symbols as keys and its
+units (nm, ns, amu, K); docs/parameters.md is generated from the Field descriptions. Every
+default is written out into the run folder's resolved ``config.toml``.
 
 Validation happens before anything runs; a problem raises :class:`ConfigError` with one line naming
 the key, the value and what is allowed.
 """
 
 import math
+import os
 import tomllib
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -20,18 +22,31 @@ class ConfigError(ValueError):
     """Bad input: the message names the key, the value and what is allowed."""
 
 
+# TOML is typed: strict mode refuses a string or a bool for a number (an integer is still accepted for a
+# float and stored as a float). Infinities and NaN are refused everywhere.
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, strict=True, allow_inf_nan=False)
+
+
+Int64 = Annotated[int, Field(lt=2**63)]  # TOML integers are 64-bit; tomllib reads any size
+
+# Memory of a run: the fluid state is 3 complex128 arrays of N × N × (N/2 + 1), about 24 N³ bytes; the
+# step's FFTs, noise and temporaries take several times that. 40 N³ float64 words (320 N³ bytes, 5 GiB
+# at N = 256) is a generous estimate.
+MEMORY_WORDS_PER_POINT = 40
 
 
 class GridConfig(_Section):
-    N: int = Field(units.GRID_POINTS, description="grid points per direction (even, ≥ 8); (3.17)")
+    N: Int64 = Field(units.GRID_POINTS, description="grid points per direction (even, ≥ 8; the run's memory, "
+                     f"estimated as {MEMORY_WORDS_PER_POINT} N³ × 8 bytes, must fit in the machine's); (3.17)")
     L: float = Field(units.BOX_LENGTH, gt=0, description="box length, nm; Table 2")
 
 
 class TimeConfig(_Section):
     dt: float = Field(units.TIME_STEP, gt=0, description="time step Δt, ns; (3.52)")
-    steps: int = Field(2000, ge=1, description="number of time steps")
+    steps: Int64 = Field(2000, ge=1, description="number of time steps, a multiple of output.every")
+    scheme: Literal["explicit"] = Field("explicit", description="time-stepping scheme: the explicit SIBM step "
+                                        "(3.55)–(3.62) (docs/coupling.md); an implicit one is planned")
 
 
 class FluidConfig(_Section):
@@ -45,22 +60,24 @@ class FluidConfig(_Section):
 
 class MembraneConfig(_Section):
     enabled: bool = Field(False, description="an icosphere vesicle is present")
-    subdivisions: int = Field(3, ge=0, le=6, description="icosphere level: 12·4^k… 642 vertices at 3")
+    subdivisions: Int64 = Field(3, ge=0, le=6, description="icosphere level: 12·4^k… 642 vertices at 3")
     radius: float = Field(100.0, gt=0, description="initial radius, nm")
     sigma: float = Field(units.SURFACE_TENSION, ge=0, description="surface tension σ, amu ns⁻²; (2.5)")
     kappa_b: float = Field(units.BENDING_MODULUS, ge=0, description="bending modulus κ_b, amu nm² ns⁻²; (2.4)")
     kappa_s: float = Field(units.SHEAR_MODULUS, ge=0, description="shear modulus κ_s, amu ns⁻²; (2.9)")
+    area_exponent: Optional[float] = Field(None, ge=1, description="m of the area power law (2.6), which then "
+                                           "replaces the tension energy (2.5) with the same σ; unset: (2.5)")
     gamma: float = Field(5e6, gt=0, description="slip drag per vertex γ, amu ns⁻¹; (2.18), sets the permeability")
     slip: Literal["isotropic", "normal"] = Field("isotropic", description="Υ⁻¹ = γ⁻¹I or γ⁻¹nnᵀ; §2")
 
 
 class SolutesConfig(_Section):
-    count: int = Field(0, ge=0, description="number of solute particles N_p")
+    count: Int64 = Field(0, ge=0, description="number of solute particles N_p")
     stokes_radius: float = Field(1.0, gt=0, description="Stokes radius r, nm; γ = 6πμr (2.28)")
     barrier_kT: float = Field(15.0, gt=0, description="confinement barrier from R − c to R, in k_BT; Fig. 1")
     dimers: bool = Field(False, description="pair solutes (0,1), (2,3), … into dimers (3.12)")
-    spring_k: float = Field(0.0, ge=0, description="dimer stiffness K, amu ns⁻²; (3.12)")
-    cut_time: Optional[float] = Field(None, ge=0, description="time at which all springs are cut, ns; §4.4")
+    spring_k: float = Field(0.0, ge=0, description="dimer stiffness K, amu ns⁻²; needs dimers; (3.12)")
+    cut_time: Optional[float] = Field(None, ge=0, description="time at which all springs are cut, ns; needs dimers; §4.4")
     positions: Optional[str] = Field(None, description="file of initial positions (N_p × 3, .npy or text), nm")
 
 
@@ -70,14 +87,16 @@ class ConfinementConfig(_Section):
 
 
 class OutputConfig(_Section):
-    every: int = Field(1, ge=1, description="steps between time-series records")
-    snapshot_every: int = Field(100, ge=1, description="steps between position snapshots")
-    checkpoint_every: int = Field(1000, ge=1, description="steps between checkpoints")
-    equilibration: float = Field(0.0, ge=0, description="ns excluded from the averages in summary.json")
+    every: Int64 = Field(1, ge=1, description="steps between time-series records")
+    snapshot_every: Int64 = Field(100, ge=1, description="steps between position snapshots, a multiple of every")
+    checkpoint_every: Int64 = Field(1000, ge=1, description="steps between checkpoints, a multiple of every")
+    equilibration: float = Field(0.0, ge=0, description="ns excluded from the averages in summary.json; "
+                                 "shorter than the run, time.steps × time.dt")
 
 
 class RunConfig(_Section):
-    seed: int = Field(0, description="random seed; replicas use split keys")
+    seed: Int64 = Field(0, ge=0, description="random seed, 0 ≤ seed < 2⁶³ (numpy's default_rng needs ≥ 0, "
+                        "jax.random.key a 64-bit integer); replicas use split keys")
     grid: GridConfig = GridConfig()
     time: TimeConfig = TimeConfig()
     fluid: FluidConfig = FluidConfig()
@@ -101,21 +120,32 @@ class RunConfig(_Section):
     @model_validator(mode="after")
     def _consistent(self):
         N, L = self.grid.N, self.grid.L
+        out, sol, kind = self.output, self.solutes, self.confinement.kind
         if N < 8 or N % 2:
             raise ValueError(f"grid.N = {N}: must be an even integer ≥ 8 (the method needs the modes k = N/2 of (3.48))")
+        need, have = MEMORY_WORDS_PER_POINT * 8 * N**3, _physical_memory()
+        if have and need > have:
+            raise ValueError(f"grid.N = {N}: the run needs about {_size(need)} of memory (estimate), "
+                             f"this machine has {_size(have)}")
         if 4 * self.c > L / 2:
             raise ValueError(f"fluid.kernel_width = {self.c:g}: the kernel support 4c must be below L/2 = {L / 2:g} nm")
-        out = self.output
-        for key in ("snapshot_every", "checkpoint_every"):
-            if getattr(out, key) % out.every:
-                raise ValueError(f"output.{key} = {getattr(out, key)}: must be a multiple of output.every = {out.every}")
-        kind = self.confinement.kind
+        for key, value in (("time.steps", self.time.steps), ("output.snapshot_every", out.snapshot_every),
+                           ("output.checkpoint_every", out.checkpoint_every)):
+            if value % out.every:
+                raise ValueError(f"{key} = {value}: must be a multiple of output.every = {out.every}")
+        run = self.time.steps * self.time.dt
+        if out.equilibration >= run:
+            raise ValueError(f"output.equilibration = {out.equilibration:g}: must be shorter than the run, "
+                             f"time.steps × time.dt = {run:g} ns")
         if kind == "membrane" and not self.membrane.enabled:
             raise ValueError("confinement.kind = 'membrane': needs membrane.enabled = true")
-        if kind != "none" and self.solutes.count == 0:
+        if kind != "none" and sol.count == 0:
             raise ValueError(f"confinement.kind = {kind!r}: needs solutes.count ≥ 1")
-        if self.solutes.dimers and self.solutes.count % 2:
-            raise ValueError(f"solutes.count = {self.solutes.count}: dimers need an even number of solutes")
+        if sol.dimers and sol.count % 2:
+            raise ValueError(f"solutes.count = {sol.count}: dimers need an even number of solutes")
+        for key, is_set in (("spring_k", sol.spring_k > 0), ("cut_time", sol.cut_time is not None)):
+            if is_set and not sol.dimers:
+                raise ValueError(f"solutes.{key} = {getattr(sol, key):g}: needs solutes.dimers = true")
         if self.membrane.enabled:
             r = self.membrane.radius + 2 * self.c
             if 2 * r >= L:
@@ -123,19 +153,36 @@ class RunConfig(_Section):
                                  f"(diameter {2 * r:g} nm) must fit in the box L = {L:g} nm")
         if kind == "sphere" and 2 * (self.confinement.radius + 2 * self.c) >= L:
             raise ValueError(f"confinement.radius = {self.confinement.radius:g}: the well and its 2c shell must fit in L = {L:g} nm")
-        free = self.confining_radius() - 2 * self.c if kind != "none" else None
-        if free is not None:
+        if kind != "none":
+            free = self.confining_radius() - 2 * self.c
             if free <= 0:
-                raise ValueError(f"confinement radius {self.confining_radius():g} nm leaves no room inside the 2c = {2 * self.c:g} nm shell")
-            packed = self.solutes.count * self.solutes.stokes_radius**3 / free**3
+                key = "membrane.radius" if kind == "membrane" else "confinement.radius"
+                raise ValueError(f"{key} = {self.confining_radius():g}: leaves no room inside the 2c = {2 * self.c:g} nm shell")
+            packed = sol.count * sol.stokes_radius**3 / free**3
             if packed > 0.64:
-                raise ValueError(f"solutes.count = {self.solutes.count}: {self.solutes.count} spheres of radius "
-                                 f"{self.solutes.stokes_radius:g} nm do not fit (random close packing 0.64) in the "
+                raise ValueError(f"solutes.count = {sol.count}: {sol.count} spheres of radius "
+                                 f"{sol.stokes_radius:g} nm do not fit (random close packing 0.64) in the "
                                  f"free ball of radius {free:.4g} nm")
         return self
 
     def confining_radius(self) -> float:
         return self.membrane.radius if self.confinement.kind == "membrane" else self.confinement.radius
+
+
+def _physical_memory() -> Optional[int]:
+    """Bytes of physical memory, or None where the platform does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def _size(n: float) -> str:
+    """Bytes in binary units, e.g. "20 TiB"."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"):
+        if n < 1024 or unit == "EiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
 
 
 def _format_error(error: ValidationError) -> str:
@@ -182,9 +229,11 @@ def load_config(path, overrides=()) -> RunConfig:
     """Read, override and validate a TOML file."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode()  # TOML is UTF-8
     except OSError as error:
         raise ConfigError(f"config file {str(path)!r}: cannot be read ({error.strerror or error})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {str(path)!r}: not UTF-8 text") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
@@ -240,3 +289,61 @@ def _toml_value(v):
             return "inf" if v > 0 else "-inf"
         return repr(v)
     return str(v)
+
+
+_PARAMETERS_INTRO = """# Configuration parameters
+
+<!-- Generated from the Field descriptions in src/sibm/config.py by `sibm parameters > docs/parameters.md`;
+     tests/test_config.py fails when this file is stale. -->
+
+A run is described by a TOML file; every key is optional and the defaults are Table 2's values where
+the paper gives one. Units are the paper's: nm, ns, amu, K. `sibm run` writes the fully resolved
+configuration (every default, and the kernel width resolved to its value) to `RUN/config.toml`,
+which reruns to the identical result. Override any key on the command line with
+`--set section.key=value` (values parsed as TOML; strings may be bare).
+
+Checks made before anything runs (each with a one-line error naming the key, the value and what is
+allowed, and exit code 2): strict TOML types (a string is not a number, a bool is not a count, an
+integer is accepted for a float); unknown keys or sections; finite numbers (no inf or nan);
+integers below 2⁶³ and a seed ≥ 0; positive ρ, μ, T, Δt, L; an even N ≥ 8 whose estimated memory fits
+in the machine's; a kernel support 4c below L/2; `time.steps`, `snapshot_every` and
+`checkpoint_every` multiples of `every`; an equilibration shorter than the run; a vesicle or well
+(with its 2c shell) that fits in the box; solutes that fit in the free ball of the confinement at
+random close packing (0.64); a readable positions file of shape N_p × 3 inside [0, L)³;
+`confinement.kind = "membrane"` only with a membrane; an even count for dimers; `spring_k` and
+`cut_time` only with dimers; a UTF-8 config file.
+"""
+
+_PARAMETERS_NOTES = """
+Notes on choices the paper leaves open (docs/theory.md, docs/solutes.md): `membrane.gamma`,
+`solutes.stokes_radius`, the number of vertices and the barrier's λ are not given in the paper. The
+solute–membrane strength λΔq is computed from `solutes.barrier_kT` on the initial mesh
+(docs/solutes.md). The vesicle and the spherical well are centred in the box; solutes start
+uniformly inside the free ball R − 2c of their confinement (or in the whole box without one) unless
+`solutes.positions` is given; the two solutes of a dimer start together. An energy term whose
+modulus is 0 is left out of the run (not computed, not written): see docs/architecture.md.
+"""
+
+
+def _default_text(section: str, key: str, value) -> str:
+    if section == "fluid" and key == "kernel_width":
+        return "h (= L/N)"
+    if value is None:
+        return "not set"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    return f"{value:g}"
+
+
+def parameters_markdown() -> str:
+    """docs/parameters.md: every key of :class:`RunConfig` with its description and default."""
+    rows = ["| key | meaning, units, equation | default |", "|---|---|---|"]
+    for section, field in RunConfig.model_fields.items():
+        if section == "seed":
+            rows.append(f"| `seed` | {field.description} | {_default_text('', 'seed', field.default)} |")
+            continue
+        for key, sub in field.annotation.model_fields.items():
+            rows.append(f"| `{section}.{key}` | {sub.description} | {_default_text(section, key, sub.default)} |")
+    return _PARAMETERS_INTRO + "\n" + "\n".join(rows) + "\n" + _PARAMETERS_NOTES

@@ -11,13 +11,17 @@ Layout of ``trajectory.h5``:
 The file is opened, extended and closed once per block, so an interrupted run leaves it readable.
 """
 
+import fcntl
+import hashlib
 import json
 import os
+import zipfile
 from pathlib import Path
 
 import h5py
 import numpy as np
 
+from sibm.config import ConfigError
 from sibm.statistics import mean_stderr
 
 TRAJECTORY = "trajectory.h5"
@@ -82,6 +86,14 @@ def read_modal_temperature(folder: Path):
         return f["fluid/modal_temperature"][()], f["fluid/on_K"][()]
 
 
+def trajectory_lengths(folder: Path):
+    """(records, snapshots) in trajectory.h5: the shortest series and snapshot datasets."""
+    with h5py.File(Path(folder) / TRAJECTORY, "r") as f:
+        series = min((d.shape[0] for d in f["series"].values()), default=0)
+        snapshots = min((d.shape[0] for d in f["snapshots"].values()), default=0)
+    return series, snapshots
+
+
 def read_trajectory(folder: Path):
     """(series, snapshots, faces) as dicts of NumPy arrays (faces None without a membrane)."""
     with h5py.File(Path(folder) / TRAJECTORY, "r") as f:
@@ -106,18 +118,144 @@ def atomic_write_bytes(path: Path, write):
         os.close(directory)
 
 
-def save_checkpoint(folder: Path, state, n_records: int, n_snapshots: int, modal_sum):
-    """The dynamical state, how much output it corresponds to and the running sum of the modal
-    temperatures over those records, written atomically."""
-    arrays = {"u_hat": np.asarray(state.u_hat), "X": np.asarray(state.X), "step": np.asarray(state.step),
-              "n_records": np.asarray(n_records), "n_snapshots": np.asarray(n_snapshots),
-              "modal_sum": np.asarray(modal_sum)}
-    atomic_write_bytes(folder / CHECKPOINT, lambda f: np.savez(f, **arrays))
+CHECKPOINT_PREVIOUS = "checkpoint.prev.npz"
+LOCK = ".lock"
 
 
-def load_checkpoint(folder: Path):
-    with np.load(folder / CHECKPOINT) as data:
-        return {k: data[k] for k in data.files}
+class FolderError(ConfigError):
+    """A run folder that cannot be used: in use, not a run, unreadable files (exit 2)."""
+
+
+def _checksum(arrays: dict) -> str:
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        value = np.ascontiguousarray(arrays[name])
+        digest.update(name.encode() + str(value.dtype).encode() + str(value.shape).encode() + value.tobytes())
+    return digest.hexdigest()
+
+
+def save_checkpoint(folder: Path, arrays: dict):
+    """Write ``arrays`` with their SHA-256 checksum atomically as checkpoint.npz, keeping the
+    previous generation as checkpoint.prev.npz (a fallback when the newest fails to load)."""
+    folder = Path(folder)
+    data = {**{k: np.asarray(v) for k, v in arrays.items()}, "checksum": np.asarray(_checksum(arrays))}
+    if (folder / CHECKPOINT).exists():
+        os.replace(folder / CHECKPOINT, folder / CHECKPOINT_PREVIOUS)
+    atomic_write_bytes(folder / CHECKPOINT, lambda f: np.savez(f, **data))
+
+
+def _load_verified(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    stored = str(arrays.pop("checksum"))
+    if _checksum(arrays) != stored:
+        raise ValueError("checksum mismatch")
+    return arrays
+
+
+def load_checkpoint(folder: Path, report=None) -> dict:
+    """The newest checkpoint generation that loads and passes its checksum; ``report(message)``
+    is told when the newest is skipped. Raises :class:`FolderError` when none does."""
+    folder = Path(folder)
+    problems = []
+    for name in (CHECKPOINT, CHECKPOINT_PREVIOUS):
+        if not (folder / name).exists():
+            continue
+        try:
+            arrays = _load_verified(folder / name)
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+            problems.append(f"{name}: {error or type(error).__name__}")
+            continue
+        if problems and report is not None:
+            report(f"{problems[0]}; using the previous generation {name}")
+        return arrays
+    raise FolderError(f"{str(folder)!r}: no checkpoint that loads ({'; '.join(problems) or 'none written'})")
+
+
+class FolderLock:
+    """An exclusive advisory lock on a run folder for the life of a run (``flock`` on .lock, released
+    by the OS when the process dies, so a killed run's folder resumes without clean-up)."""
+
+    def __init__(self, folder: Path):
+        self.path = Path(folder) / LOCK
+
+    def __enter__(self):
+        self.file = open(self.path, "a+")
+        try:
+            fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.file.seek(0)
+            holder = self.file.read().strip() or "unknown"
+            self.file.close()
+            raise FolderError(f"{str(self.path.parent)!r}: in use by another sibm process (PID {holder})") from None
+        self.file.seek(0)
+        self.file.truncate()
+        self.file.write(str(os.getpid()))
+        self.file.flush()
+        return self
+
+    def __exit__(self, *exc):
+        self.file.close()
+
+
+class TrajectoryWriter:
+    """Appends each block's time series and snapshots to trajectory.h5; at the end writes the
+    time-averaged modal temperatures (4.7), summary.json and the XDMF file."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+
+    def block(self, sim, records: dict, progress):
+        series = {k: v for k, v in records.items() if k not in ("status", "positions")}
+        snap = (series["step"] % sim.config.output.snapshot_every) == 0
+        positions = records["positions"][snap]
+        n_v = sim.system.n_membrane
+        snapshots = {"time": series["time"][snap]}
+        if n_v:
+            snapshots["membrane"] = positions[:, :n_v]
+        if sim.system.n_solutes:
+            snapshots["solutes"] = positions[:, n_v:]
+        append_block(self.folder, series, snapshots)
+
+    def diverged(self, sim, error, progress):
+        if error.records and len(error.records["step"]):
+            self.block(sim, error.records, progress)
+
+    def finish(self, sim, progress, outcome):
+        from sibm.grid import in_K, unique_mode_mask
+
+        if outcome.value != "diverged" and progress.n_records:
+            write_modal_temperature(self.folder, progress.modal_sum / progress.n_records,
+                                    unique_mode_mask(sim.fluid.grid), in_K(sim.fluid.grid))
+        series, _, _ = read_trajectory(self.folder)
+        write_summary(self.folder, series, sim.config.output.equilibration, {})
+        write_xdmf(self.folder)
+
+
+class CheckpointWriter:
+    """A checkpoint after every block (the state, the output written so far, the running sum of
+    the modal temperatures and the resolved config); ``last_good.npz`` when the run diverges."""
+
+    def __init__(self, folder: Path, config_text: str):
+        self.folder, self.config_text = Path(folder), config_text
+
+    def block(self, sim, records, progress):
+        save_checkpoint(self.folder, checkpoint_arrays(progress, self.config_text))
+
+    def diverged(self, sim, error, progress):
+        good = error.last_good
+        atomic_write_bytes(self.folder / "last_good.npz", lambda f: np.savez(
+            f, u_hat=np.asarray(good.u_hat), X=np.asarray(good.X), step=np.asarray(good.step)))
+
+    def finish(self, sim, progress, outcome):
+        pass
+
+
+def checkpoint_arrays(progress, config_text: str) -> dict:
+    state = progress.state
+    return {"u_hat": np.asarray(state.u_hat), "X": np.asarray(state.X), "step": np.asarray(state.step),
+            "n_records": np.asarray(progress.n_records), "n_snapshots": np.asarray(progress.n_snapshots),
+            "modal_sum": np.asarray(progress.modal_sum), "config": np.asarray(config_text)}
 
 
 def write_summary(folder: Path, series: dict, equilibration_ns: float, extra: dict):

@@ -1,16 +1,15 @@
 """Discrete membrane energies, eqs. (2.4)–(2.10), as pure functions of the vertex positions X (V, 3).
 
 Forces are minus the exact gradient of the discrete energy, eq. (3.3), taken by automatic
-differentiation (:func:`forces`). The discretizations and their convergence are documented in
-``docs/membrane.md``.
+differentiation where the energy is summed (:class:`sibm.energy.ImmersedSystem`). The
+discretizations and their convergence are documented in ``docs/membrane/``.
 """
 
-from typing import Callable, NamedTuple, Sequence
+from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 
-from sibm.mesh import Mesh, face_area_vectors, face_areas
+from sibm.mesh import Mesh, face_area_vectors, face_areas, vertex_areas
 
 
 def edge_dihedral_angles(X, mesh: Mesh):
@@ -39,9 +38,7 @@ def bending_energy(X, mesh: Mesh, kappa_b):
     """Helfrich energy (2.4), (κ_b/2) ∫ H² dA with H = c₁ + c₂, discretized after Jülicher as
     (κ_b/2) Σ_i (2 M_i / A_i)² A_i = 2 κ_b Σ_i M_i² / A_i with barycentric vertex areas A_i."""
     M = integrated_mean_curvature(X, mesh)
-    third = jnp.repeat(face_areas(X, mesh)[:, None] / 3.0, 3, axis=1)
-    A = jnp.zeros(M.shape).at[mesh.faces].add(third)
-    return 2.0 * kappa_b * jnp.sum(M**2 / A)
+    return 2.0 * kappa_b * jnp.sum(M**2 / vertex_areas(X, mesh))
 
 
 def tension_energy(X, mesh: Mesh, sigma):
@@ -90,27 +87,7 @@ def shear_stretch_invariant(X, mesh: Mesh, reference: Reference):
 def shear_energy(X, mesh: Mesh, kappa_s, reference: Reference):
     """2-D neo-Hookean shear energy (2.9), (κ_s/2) Σ_f [tr(G G₀⁻¹)(det G/det G₀)^{−½} − 2] A₀,f.
 
-    The q-integral of (det G₀)^½ over a linear triangle is its reference area A₀ (PHYSICS-NOTES).
+    The q-integral of (det G₀)^½ over a linear triangle is its reference area A₀ (docs/membrane/shear.md).
     Small simple shear γ costs ½ κ_s γ² A₀: the shear modulus is κ_s.
     """
     return 0.5 * kappa_s * jnp.sum(shear_stretch_invariant(X, mesh, reference) * reference.area)
-
-
-def sum_energies(terms: Sequence[Callable]) -> Callable:
-    """The energy X ↦ Σ_t t(X) of a set of energy functions of the positions, eq. (2.16)/(3.37)."""
-    terms = tuple(terms)
-
-    def total(X):
-        return sum(term(X) for term in terms)
-
-    return total
-
-
-def forces(energy: Callable) -> Callable:
-    """X ↦ F = −∇_X Ẽ(X), eq. (3.3), exact by automatic differentiation."""
-    gradient = jax.grad(energy)
-
-    def force(X):
-        return -gradient(X)
-
-    return force

@@ -1,5 +1,6 @@
 """Observables: fluid temperature (4.5) and modal temperatures (4.7); wall pressure (4.9)–(4.10);
-enclosed volume, effective radius (4.15) and centroid (4.21) of the membrane; pressure jump (4.23).
+enclosed volume and centroid (4.21) of the membrane (the effective radius (4.15) is
+:func:`sibm.theory.sphere_radius`); the pressure (3.49) and its jump (4.23).
 
 Temperature dof count. Eq. (4.3) counts 2(N³ − 8) + 3·8 = 2(N³ + 4) velocity degrees of freedom,
 including the three of the k = 0 mode. That mode has τ₀ = ∞ and ξ₀ = 0: the noise never drives
@@ -14,7 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm.coupling import interpolate, make_stencil
-from sibm.grid import Grid, half_spectrum_weights, in_K
+from sibm.fluid import pressure_hat
+from sibm.grid import Grid, half_spectrum_weights, in_K, to_physical, to_spectral
 from sibm.mesh import Mesh, enclosed_volume
 from sibm.solutes import well_energy
 from sibm.units import BOLTZMANN
@@ -58,14 +60,18 @@ def membrane_volume(X_membrane, mesh: Mesh):
     return enclosed_volume(X_membrane, mesh)
 
 
-def effective_radius(volume):
-    """Radius of the sphere of the same volume, eq. (4.15)."""
-    return (volume / (4.0 * jnp.pi / 3.0)) ** (1.0 / 3.0)
-
-
 def centroid(X_membrane):
     """X_in = N_v⁻¹ Σ_ℓ X_memb^{(ℓ)}, eq. (4.21)."""
     return jnp.mean(X_membrane, axis=0)
+
+
+def pressure_field(stepper, state):
+    """The pressure p_m of (3.49) from the deterministic force density fⁿ of ``stepper``
+    (:class:`sibm.integrator.ExplicitStepper`) at ``state``, shape (N, N, N)."""
+    grid = stepper.fluid.grid
+    f, _, _ = stepper.force_density(state.X, state.step * stepper.dt)
+    p_hat = pressure_hat(stepper.coefficients, to_spectral(f, grid), grid.h)
+    return to_physical(p_hat[None], grid)[0]
 
 
 def pressure_jump(pressure, X_in, grid: Grid, c):

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sibm import io, theory, units
+from sibm import io, theory
 from sibm.config import load_config
 
 
@@ -21,7 +21,7 @@ def plot_run(folder: Path) -> list[Path]:
     config = load_config(folder / io.CONFIG)
     series, snapshots, _ = io.read_trajectory(folder)
     t = series["time"]
-    kT = units.BOLTZMANN * config.fluid.T
+    kT = config.kT
     path = folder / "plot.png"
     if "radius" in series:
         fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
@@ -47,10 +47,10 @@ def plot_run(folder: Path) -> list[Path]:
         a.legend(fontsize=8)
     elif "wall_pressure" in series:
         fig, a = plt.subplots(figsize=(8, 4))
-        R = config.confinement.radius
-        from sibm.solutes import well_strength_for_barrier
+        from sibm.builder import build
 
-        lam = float(well_strength_for_barrier(config.solutes.barrier_kT * kT, config.c))
+        R = config.confinement.radius
+        lam = float(build(config).system.term("interaction").params["strength"])  # the well (4.8)
         hard = theory.van_t_hoff_pressure(config.solutes.count, kT, 4 * np.pi / 3 * R**3)
         soft = theory.soft_well_wall_pressure(config.solutes.count, kT, R, lam, config.c)
         a.plot(t, series["wall_pressure"], lw=0.3, color="0.6", label="p_wall (4.9)")

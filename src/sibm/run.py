@@ -1,128 +1,268 @@
-"""Running blocks of steps with progress, time series on the host, and a divergence guard.
+"""Running a simulation: blocks of recorded steps under a divergence guard, and the checkpointed
+run loop that hands each block to its writers.
 
-The guard is evaluated on the device at every recorded step: a non-finite value, a solute outside
-its confinement, an inverted triangle or an overfull interaction cell stops the run. The run then
-raises :class:`DivergenceError`, which names the problem and the first recorded step where it was
-seen, and carries the last state that passed the check and every record up to it.
+- :class:`BlockRunner` records ``observe`` every k steps in jitted blocks (``lax.scan``), evaluating
+  the guard on the device at every record. It compiles once per block length, so a run compiles
+  at most twice (a shorter last block), whatever its output cadence.
+- :func:`run_loop` runs blocks of ``output.checkpoint_every`` steps up to a target step and calls
+  each writer's ``block`` after every block, ``diverged`` when the guard stops the run and
+  ``finish`` at the end (writers: :mod:`sibm.io`; the physics knows nothing of files). It
+  returns an :class:`Outcome`; the CLI maps outcomes to exit codes.
+
+A guard failure raises :class:`DivergenceError`, which names the problem and the first recorded
+step where it was seen, and carries the last state that passed the check and every record up to it.
 """
 
+import signal
 import sys
 import time
-from typing import Callable, NamedTuple, Optional
+from enum import Enum
+from typing import Callable, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm.integrator import Model, Setup, State, simulate
+from sibm.integrator import State, simulate
 from sibm.mesh import inverted_triangles, winding_number
-from sibm.model import System, SystemParams
-from sibm.solutes import cell_overflow
-
-STATUS_MESSAGES = {
-    1: "a non-finite value appeared in the fluid velocity or the positions",
-    2: "a solute left its confinement",
-    3: "a membrane triangle inverted",
-    4: "an interaction cell overflowed (membrane vertices crowded beyond the cell list's capacity)",
-}
+from sibm.solutes import CellGrid, cell_overflow
 
 
 class BlockResult(NamedTuple):
     state: State  # the final state
     records: dict  # NumPy series, with "status" and "step"
-    accumulated: object  # Σ accumulate(state) over the records (None without ``accumulate``)
+    accumulated: object  # Σ accumulate(stepper, state) over the records (None without ``accumulate``)
 
 
-class DivergenceError(RuntimeError):
-    """A run stopped by the guard; ``last_good`` is the last state that passed it."""
+class Guard(NamedTuple):
+    """A divergence check: ``failed(system, state) -> bool`` (on the device) and what it means."""
 
-    def __init__(self, status: int, step: int, time_ns: float, last_good: State, records: dict):
-        self.status, self.step, self.time, self.last_good, self.records = status, step, time_ns, last_good, records
-        super().__init__(f"{STATUS_MESSAGES[status]} at step {step} (t = {time_ns:g} ns); "
-                         f"the last good state is step {int(last_good.step)}")
+    message: str
+    failed: Callable
 
 
-def system_status(system: Optional[System], params: Optional[SystemParams], state: State, escape_margin: float):
-    """0 when the state is sound, else the code of :data:`STATUS_MESSAGES` (on the device)."""
-    finite = jnp.all(jnp.isfinite(state.X)) & jnp.all(jnp.isfinite(state.u_hat.real)) & jnp.all(jnp.isfinite(state.u_hat.imag))
-    status = jnp.where(finite, 0, 1)
-    if system is None:
-        return status
-    membrane, solutes = system.split(state.X)
-    if system.n_solutes and system.confinement == "sphere":
-        r = jnp.linalg.norm(solutes - params.well_center, axis=-1)
-        status = jnp.where((status == 0) & jnp.any(r > params.well_radius + escape_margin), 2, status)
-    if system.n_solutes and system.confinement == "membrane":
-        inside = winding_number(solutes, membrane, params.mesh) > 0.5
-        status = jnp.where((status == 0) & ~jnp.all(inside), 2, status)
-    if system.n_membrane:
-        status = jnp.where((status == 0) & (inverted_triangles(membrane, params.mesh) > 0), 3, status)
-    if system.cells is not None:
-        status = jnp.where((status == 0) & cell_overflow(membrane, system.cells), 4, status)
+def finite_guard() -> Guard:
+    def failed(system, s):
+        return ~(jnp.all(jnp.isfinite(s.X)) & jnp.all(jnp.isfinite(s.u_hat.real)) & jnp.all(jnp.isfinite(s.u_hat.imag)))
+
+    return Guard("a non-finite value appeared in the fluid velocity or the positions", failed)
+
+
+def ball_escape_guard(center, limit: float) -> Guard:
+    """A solute farther than ``limit`` from ``center`` (the well (4.8): R + 2c)."""
+    center = np.asarray(center, dtype=float)
+    return Guard("a solute left its confinement", lambda system, s: jnp.any(
+        jnp.linalg.norm(system.split(s.X).solutes - center, axis=-1) > limit))
+
+
+def membrane_escape_guard() -> Guard:
+    """A solute outside the membrane (winding number below ½)."""
+    def failed(system, s):
+        points = system.split(s.X)
+        return ~jnp.all(winding_number(points.solutes, points.membrane, system.mesh) > 0.5)
+
+    return Guard("a solute left its confinement", failed)
+
+
+def inverted_triangle_guard() -> Guard:
+    return Guard("a membrane triangle inverted",
+                 lambda system, s: inverted_triangles(system.split(s.X).membrane, system.mesh) > 0)
+
+
+def cell_overflow_guard(cells: CellGrid) -> Guard:
+    return Guard("an interaction cell overflowed (membrane vertices crowded beyond the cell list's capacity)",
+                 lambda system, s: cell_overflow(system.split(s.X).membrane, cells))
+
+
+def guard_status(guards: Sequence[Guard]) -> Callable:
+    """``status(stepper, state)``: 0 when every guard passes, else 1 + the index of the first that
+    fails (the ``status`` of :class:`BlockRunner`, with ``messages`` = the guards' messages)."""
+    guards = tuple(guards)
+
+    def status(stepper, state):
+        code = jnp.asarray(0)
+        for index in reversed(range(len(guards))):
+            code = jnp.where(guards[index].failed(stepper.system, state), index + 1, code)
+        return code
+
     return status
 
 
-def run_blocks(setup: Setup, model: Model, state: State, key, n_records: int, record_every: int,
-               observe: Callable, records_per_block: int = 100, status: Optional[Callable] = None,
-               quiet: bool = False, progress_name: Optional[str] = None, record_after: bool = False,
-               accumulate: Optional[Callable] = None):
-    """Record ``observe(state)`` (a dict of scalars) every ``record_every`` steps, ``n_records``
-    times, in jitted blocks; print progress to stderr unless ``quiet``. ``record_after`` and
-    ``accumulate`` (summed over the recorded states) as in :func:`sibm.integrator.simulate`.
+class DivergenceError(RuntimeError):
+    """A run stopped by the guard: ``code`` (1 + the guard's index), its ``message``, the first
+    recorded ``step`` where it failed; ``last_good`` is the last state that passed it."""
 
-    ``status(state)`` (an int on the device, 0 = sound) is recorded with every record; the first
-    non-zero value raises :class:`DivergenceError`. Returns a :class:`BlockResult`.
+    def __init__(self, code: int, message: str, step: int, time_ns: float, last_good: State, records: dict):
+        self.code, self.message, self.step, self.time = code, message, step, time_ns
+        self.last_good, self.records = last_good, records
+        super().__init__(f"{message} at step {step} (t = {time_ns:g} ns); the last good state is step {int(last_good.step)}")
+
+
+class BlockRunner:
+    """Blocks of ``observe(stepper, state)`` (a dict of scalars) recorded every ``every`` steps.
+
+    ``status(stepper, state)`` (an int on the device, 0 = sound, else an index into ``messages``
+    counted from 1) is recorded with every record; the first non-zero value raises
+    :class:`DivergenceError`. ``record_after`` and ``accumulate`` as in
+    :func:`sibm.integrator.simulate`. The observe function is composed once here, so every call
+    with the same number of records reuses one compiled program.
     """
 
-    def observe_with_status(s):
-        out = dict(observe(s))
-        out["status"] = status(s) if status is not None else jnp.asarray(0)
-        out["step"] = s.step
-        return out
+    def __init__(self, stepper, key, observe: Callable, every: int, status: Optional[Callable] = None,
+                 messages: Sequence[str] = (), accumulate: Optional[Callable] = None, record_after: bool = False):
+        self.stepper, self.key, self.every, self.status = stepper, key, every, status
+        self.messages, self.accumulate, self.record_after = tuple(messages), accumulate, record_after
 
-    collected: dict = {}
-    total = None
-    check = jax.jit(status) if status is not None else None
-    done, start = 0, time.perf_counter()
-    total_steps = n_records * record_every
-    while done < n_records:
-        n = min(records_per_block, n_records - done)
-        block_start = state
-        new_state, records, block_sum = simulate(setup, model, state, key, n, record_every, observe_with_status,
-                                                 accumulate=accumulate, record_after=record_after)
+        def observe_with_status(st, s):
+            out = dict(observe(st, s))
+            out["status"] = status(st, s) if status is not None else jnp.asarray(0)
+            out["step"] = s.step
+            return out
+
+        self._observe = observe_with_status
+        self._check = jax.jit(status) if status is not None else None
+
+    def _simulate(self, state: State, n_records: int):
+        return simulate(self.stepper, state, self.key, n_records, self.every, self._observe,
+                        accumulate=self.accumulate, record_after=self.record_after)
+
+    def __call__(self, state: State, n_records: int) -> BlockResult:
+        new_state, records, block_sum = self._simulate(state, n_records)
         records = jax.tree_util.tree_map(np.asarray, records)
         # record i is the state at block start + (i + offset) k; without record_after the block's
         # final state (the next block's first record) is checked too
-        offset = 1 if record_after else 0
+        offset = 1 if self.record_after else 0
         statuses = records["status"]
-        if not record_after:
-            statuses = np.append(statuses, int(check(new_state)) if check is not None else 0)
+        if not self.record_after:
+            statuses = np.append(statuses, int(self._check(self.stepper, new_state)) if self._check else 0)
         bad = np.nonzero(statuses)[0]
         if bad.size:
             first = int(bad[0])
-            _append(collected, {k: v[:first] for k, v in records.items()})
             good_records = first + offset - 1  # records' worth of steps from the block start to the last good state
-            last_good = block_start
+            last_good = state
             if good_records > 0:
-                last_good, _, _ = simulate(setup, model, block_start, key, good_records, record_every, observe_with_status)
-            step = int(block_start.step) + (first + offset) * record_every
-            raise DivergenceError(int(statuses[first]), step, step * setup.dt, last_good, collected)
-        _append(collected, records)
-        if accumulate is not None:
+                last_good, _, _ = simulate(self.stepper, state, self.key, good_records, self.every, self._observe)
+            step = int(state.step) + (first + offset) * self.every
+            code = int(statuses[first])
+            message = self.messages[code - 1] if code <= len(self.messages) else f"the guard returned status {code}"
+            raise DivergenceError(code, message, step, step * self.stepper.dt, last_good,
+                                  {k: v[:first] for k, v in records.items()})
+        if block_sum is not None:
             block_sum = jax.tree_util.tree_map(np.asarray, block_sum)
-            total = block_sum if total is None else jax.tree_util.tree_map(np.add, total, block_sum)
-        state = new_state
-        done += n
-        if not quiet:
-            elapsed = time.perf_counter() - start
-            rate = done * record_every / elapsed
-            shown = "".join(f"  {k} = {float(v[-1]):.6g}" for k, v in records.items() if k not in ("status", "step"))[:120]
-            print(f"{progress_name or 'run'}: step {int(state.step)} ({done * record_every}/{total_steps})  "
-                  f"{rate:.1f} steps/s  ETA {(total_steps - done * record_every) / rate:.0f} s{shown}",
-                  file=sys.stderr, flush=True)
-    return BlockResult(state, collected, total)
+        return BlockResult(new_state, records, block_sum)
+
+    def records(self, state: State, n_records: int, per_block: int = 1000, progress: Optional["ProgressPrinter"] = None):
+        """``n_records`` records in blocks of at most ``per_block``, concatenated: (final state,
+        records, sum of ``accumulate`` or None)."""
+        collected, total, done = {}, None, 0
+        while done < n_records:
+            n = min(per_block, n_records - done)
+            try:
+                result = self(state, n)
+            except DivergenceError as error:
+                error.records = _concatenate(collected, error.records)
+                raise
+            collected = _concatenate(collected, result.records)
+            if result.accumulated is not None:
+                total = result.accumulated if total is None else jax.tree_util.tree_map(np.add, total, result.accumulated)
+            state, done = result.state, done + n
+            if progress is not None:
+                progress.update(int(state.step), result.records)
+        return BlockResult(state, collected, total)
 
 
-def _append(collected: dict, records: dict):
-    for k, v in records.items():
-        collected[k] = np.concatenate([collected[k], v]) if k in collected else v
+def _concatenate(collected: dict, records: dict) -> dict:
+    return {k: np.concatenate([collected[k], v]) if k in collected else v for k, v in records.items()}
+
+
+class ProgressPrinter:
+    """One line per block on stderr: step, steps/s, ETA and the latest value of the first of
+    ``shown`` that is recorded. Silent when ``enabled`` is false."""
+
+    def __init__(self, target_step: int, first_step: int = 0, enabled: bool = True,
+                 shown: Sequence[str] = ("radius", "wall_pressure", "temperature"), label: str = "step"):
+        self.target, self.first, self.enabled, self.shown, self.label = target_step, first_step, enabled, shown, label
+        self.start = time.perf_counter()
+
+    def update(self, step: int, records: dict):
+        if not self.enabled:
+            return
+        rate = (step - self.first) / max(time.perf_counter() - self.start, 1e-9)
+        name = next((k for k in self.shown if k in records), None)
+        value = f"  {name} = {float(records[name][-1]):.6g}" if name else ""
+        print(f"{self.label} {step}/{self.target}  {rate:.1f} steps/s  ETA {(self.target - step) / max(rate, 1e-9):.0f} s{value}",
+              file=sys.stderr, flush=True)
+
+
+class Outcome(Enum):
+    DONE = "done"
+    DIVERGED = "diverged"
+    INTERRUPTED = "interrupted"
+
+
+class RunProgress(NamedTuple):
+    """Where a run stands: the state, how many records and snapshots are written, and the sum of
+    the modal temperatures over those records (for their time average, (4.7))."""
+
+    state: State
+    n_records: int
+    n_snapshots: int
+    modal_sum: np.ndarray
+
+
+class Interrupt:
+    """SIGINT sets a flag; the run loop stops after the block in progress (its checkpoint is written)."""
+
+    def __init__(self):
+        self.requested = False
+
+    def __enter__(self):
+        self.previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, *_):
+        self.requested = True
+        print("interrupt: finishing the current block and writing a checkpoint", file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc):
+        signal.signal(signal.SIGINT, self.previous)
+
+
+def run_loop(sim, progress: RunProgress, target_step: int, writers: Sequence, interrupt: Interrupt,
+             show_progress: bool = False) -> Outcome:
+    """Blocks of ``output.checkpoint_every`` steps (the last may be shorter) from ``progress`` to
+    ``target_step``, recorded every ``output.every`` steps after each stretch of steps. After each
+    block every writer's ``block(sim, records, progress)`` is called with the updated
+    :class:`RunProgress`; on divergence ``diverged(sim, error, progress)`` with the progress as of
+    the last block (the error carries the records since); at the end ``finish(sim, progress, outcome)``."""
+    out = sim.config.output
+    runner = BlockRunner(sim.stepper, sim.key, sim.observe, out.every, sim.status, sim.messages,
+                         accumulate=sim.modal_temperature, record_after=True)
+    printer = ProgressPrinter(target_step, int(progress.state.step), show_progress)
+    outcome = Outcome.DONE
+    while int(progress.state.step) < target_step:
+        n = min(out.checkpoint_every, target_step - int(progress.state.step)) // out.every
+        try:
+            result = runner(progress.state, n)
+        except DivergenceError as error:
+            print(f"sibm: run stopped: {error}; kept last_good.npz and the last checkpoint", file=sys.stderr, flush=True)
+            for w in writers:
+                w.diverged(sim, error, progress)
+            outcome = Outcome.DIVERGED
+            break
+        progress = _advanced(progress, result.state, result.records, result.accumulated, out.snapshot_every)
+        for w in writers:
+            w.block(sim, result.records, progress)
+        printer.update(int(result.state.step), result.records)
+        if interrupt.requested:
+            outcome = Outcome.INTERRUPTED
+            break
+    for w in writers:
+        w.finish(sim, progress, outcome)
+    return outcome
+
+
+def _advanced(progress: RunProgress, state: State, records: dict, modal, snapshot_every: int) -> RunProgress:
+    n_snapshots = int(np.sum(records["step"] % snapshot_every == 0))
+    return RunProgress(state, progress.n_records + len(records["step"]), progress.n_snapshots + n_snapshots,
+                       progress.modal_sum + modal)

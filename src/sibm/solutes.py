@@ -7,8 +7,10 @@ All energies are pure functions of positions; forces are −∇ by automatic dif
 
 import math
 from dataclasses import dataclass
+from functools import partial
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -38,12 +40,13 @@ def wall_energy_all_pairs(X_membrane, X_solutes, strength, c, L):
     return strength * jnp.sum(theta(_pair_distance(d), c))
 
 
+@partial(jax.tree_util.register_dataclass, data_fields=[], meta_fields=["L", "cells_per_side", "capacity"])
 @dataclass(frozen=True)
 class CellGrid:
     """A periodic lattice of cubic cells of width ≥ 2c (the support of Θ) over the box, §3.3.
 
     ``capacity`` is the most membrane vertices a cell may hold; :func:`cell_overflow` tells when a
-    configuration exceeds it.
+    configuration exceeds it. A pytree without leaves: all of it is static under ``jit``.
     """
 
     L: float

@@ -23,15 +23,14 @@ physical relaxation away from a saddle; its verdict is the rate criterion Δt �
 """
 
 from dataclasses import replace
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm.fluid import fluid_coefficients
-from sibm.integrator import Model, Setup, State, step
-from sibm.run import DivergenceError, run_blocks
+from sibm.integrator import State, make_stepper
+from sibm.run import BlockRunner, DivergenceError
 
 
 class StabilityEstimate(NamedTuple):
@@ -42,13 +41,14 @@ class StabilityEstimate(NamedTuple):
     dt_max: float  # largest stable Δt, 2/μ_max(Δt_max)
 
 
-def _linearized_step(setup: Setup, model: Model, X):
-    deterministic = replace(setup, thermal=False)
-    u0 = jnp.zeros((3,) + setup.grid.spectral_shape, dtype=jnp.complex128)
+def _linearized_step(stepper, dt: float, X):
+    """The linearization at (û = 0, X) of the deterministic step of ``stepper``'s scheme at ``dt``."""
+    deterministic = make_stepper(replace(stepper.fluid, thermal=False), stepper.system, dt, stepper.scheme)
+    u0 = jnp.zeros((3,) + stepper.fluid.grid.spectral_shape, dtype=jnp.complex128)
     key = jax.random.key(0)
 
     def S(u_hat, X):
-        s = step(deterministic, model, State(u_hat, X, jnp.asarray(0, dtype=jnp.int64)), key)
+        s = deterministic.step(State(u_hat, X, jnp.asarray(0, dtype=jnp.int64)), key)
         return s.u_hat, s.X
 
     _, jvp = jax.linearize(S, u0, jnp.asarray(X))
@@ -73,24 +73,20 @@ def _power_iteration(apply, v, iterations, tail=20):
     return float(np.exp(np.mean(logs[-tail:])))
 
 
-def estimate_stability(setup: Setup, model: Model, X, rho: float, mu: float, iterations: int = 150,
-                       tolerance: float = 1e-3, refinements: int = 3, seed: int = 0) -> StabilityEstimate:
-    """ρ(J) at ``setup.dt`` and the estimate Δt_max for the configuration ``X``.
-
-    ``rho`` and ``mu`` are the fluid's density and viscosity (the fluid coefficients are rebuilt
-    for each Δt tried).
-    """
+def estimate_stability(stepper, X, iterations: int = 150, tolerance: float = 1e-3, refinements: int = 3,
+                       seed: int = 0) -> StabilityEstimate:
+    """ρ(J) at ``stepper.dt`` and the estimate Δt_max for the configuration ``X`` (the step is
+    rebuilt by :func:`sibm.integrator.make_stepper` for each Δt tried)."""
     def at(dt):
-        s = replace(setup, dt=float(dt))
-        m = model._replace(fluid=fluid_coefficients(setup.grid, rho, mu, setup.kT, float(dt)))
-        return _linearized_step(s, m, X)
+        return _linearized_step(stepper, float(dt), X)
 
     rng = np.random.default_rng(seed)
-    J, (u0, X0) = at(setup.dt)
+    dt0 = stepper.dt
+    J, (u0, X0) = at(dt0)
     start_u = jnp.asarray(rng.normal(size=u0.shape) + 1j * rng.normal(size=u0.shape)) * 1e-3
     start_X = jnp.asarray(rng.normal(size=X0.shape))
     radius = _power_iteration(J, (start_u, start_X), iterations)
-    dt_max, rate = setup.dt, np.inf
+    dt_max, rate = dt0, np.inf
     for _ in range(refinements):
         J_try, _ = at(dt_max)
 
@@ -100,10 +96,10 @@ def estimate_stability(setup: Setup, model: Model, X, rho: float, mu: float, ite
 
         displaced = _power_iteration(jax.jit(displacement), (start_X,), iterations)
         if not displaced > 1e-12:  # no restoring force here (free solutes): the structure sets no limit
-            return StabilityEstimate(float(setup.dt), radius, bool(radius <= 1.0 + tolerance), 0.0, np.inf)
+            return StabilityEstimate(float(dt0), radius, bool(radius <= 1.0 + tolerance), 0.0, np.inf)
         rate = displaced / dt_max
         dt_max = 2.0 / rate
-    return StabilityEstimate(float(setup.dt), radius, bool(radius <= 1.0 + tolerance), float(rate), float(dt_max))
+    return StabilityEstimate(float(dt0), radius, bool(radius <= 1.0 + tolerance), float(rate), float(dt_max))
 
 
 class ProbeResult(NamedTuple):
@@ -117,14 +113,14 @@ class ProbeResult(NamedTuple):
         return self.estimate is not None and self.estimate.dt <= self.estimate.dt_max
 
 
-def probe_stability(setup: Setup, model: Model, state: State, key, n_steps: int, rho: float, mu: float,
-                    status: Optional[Callable] = None, **options) -> ProbeResult:
+def probe_stability(stepper, state: State, key, n_steps: int, status: Optional[Callable] = None,
+                    messages: Sequence[str] = (), **options) -> ProbeResult:
     """Run ``n_steps`` steps of the full (thermal) scheme from ``state``, checking the run guard
-    ``status`` after every step, then :func:`estimate_stability` (with ``options``) at the
-    configuration reached."""
+    ``status`` (with its ``messages``, as in :class:`sibm.run.BlockRunner`) after every step, then
+    :func:`estimate_stability` (with ``options``) at the configuration reached."""
+    runner = BlockRunner(stepper, key, lambda st, s: {}, 1, status, messages)
     try:
-        result = run_blocks(setup, model, state, key, n_steps, 1, lambda s: {}, records_per_block=n_steps,
-                            status=status, quiet=True)
+        result = runner(state, n_steps)
     except DivergenceError as error:
         return ProbeResult(n_steps, None, str(error))
-    return ProbeResult(n_steps, estimate_stability(setup, model, result.state.X, rho, mu, **options), None)
+    return ProbeResult(n_steps, estimate_stability(stepper, result.state.X, **options), None)

@@ -4,8 +4,8 @@ import numpy as np
 
 
 def sphere_radius(volume):
-    """R = (V / (4π/3))^{1/3}, eq. (4.15): the effective radius of a volume."""
-    return (np.asarray(volume) / (4.0 * np.pi / 3.0)) ** (1.0 / 3.0)
+    """R = (V / (4π/3))^{1/3}, eq. (4.15): the effective radius of a volume (NumPy or JAX)."""
+    return (volume / (4.0 * np.pi / 3.0)) ** (1.0 / 3.0)
 
 
 def van_t_hoff_pressure(n_particles, kT, volume):

@@ -1,0 +1,189 @@
+"""From a :class:`sibm.config.RunConfig` to the objects of a run: the fluid, the immersed system
+(its energy terms from :data:`sibm.terms.TERMS`, its slip mobility), the step, the initial
+positions, the observers of the time series and the run guard. ``sibm run``, ``check``, ``plot``
+and ``theory`` all read the physics from here, so nothing is derived twice.
+"""
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sibm.config import RunConfig, read_positions
+from sibm.energy import ImmersedSystem, Term
+from sibm.fluid import equilibrium_velocity
+from sibm.grid import Grid
+from sibm.integrator import Fluid, State, make_stepper
+from sibm.membrane import reference_geometry
+from sibm.mesh import icosphere
+from sibm.observables import (
+    centroid,
+    membrane_volume,
+    modal_temperature,
+    pressure_field,
+    pressure_jump,
+    temperature,
+    wall_pressure,
+)
+from sibm.run import (
+    ball_escape_guard,
+    cell_overflow_guard,
+    finite_guard,
+    guard_status,
+    inverted_triangle_guard,
+    membrane_escape_guard,
+)
+from sibm.solutes import make_cell_grid
+from sibm.terms import TERMS, Context
+from sibm.theory import sphere_radius
+
+
+class Observer(NamedTuple):
+    """A time series: ``name`` and ``value(stepper, state) -> scalar`` (on the device)."""
+
+    name: str
+    value: Callable
+
+
+@dataclass
+class Simulation:
+    """Everything a run needs, built from a config (see :func:`build`)."""
+
+    config: RunConfig
+    fluid: Fluid
+    system: ImmersedSystem
+    stepper: object  # the step of time.scheme at time.dt (sibm.integrator.make_stepper)
+    key: jax.Array  # steps use fold_in(key, n)
+    key_initial: jax.Array  # the initial fluid velocity
+    X0: np.ndarray
+    observers: tuple  # of Observer
+    guards: tuple  # of sibm.run.Guard
+
+    def initial_state(self) -> State:
+        u0 = None
+        if self.config.fluid.start == "equilibrium" and self.config.fluid.thermal:
+            u0 = equilibrium_velocity(self.stepper.coefficients, self.key_initial, self.fluid.grid,
+                                      self.fluid.rho, self.fluid.kT)
+        return self.stepper.init(self.X0, u0)
+
+    @property
+    def faces(self):
+        return None if self.system.mesh is None else np.asarray(self.system.mesh.faces)
+
+    def observe(self, stepper, state: State) -> dict:
+        """The time series of this run (those that do not apply are absent, not zero) and the positions."""
+        out = {o.name: o.value(stepper, state) for o in self.observers}
+        out["positions"] = state.X
+        return out
+
+    def modal_temperature(self, stepper, state: State):
+        """ρL³|û_k|²/(d_k k_B) of (4.7), summed over the records for the time average."""
+        return modal_temperature(state.u_hat, self.fluid.grid, self.fluid.rho)
+
+    @cached_property
+    def status(self) -> Callable:
+        """``status(stepper, state)``: 0 when the state passes every guard, else 1 + the index of
+        the first that fails (:func:`sibm.run.guard_status`)."""
+        return guard_status(self.guards)
+
+    @property
+    def messages(self) -> tuple:
+        """What each non-zero status of :meth:`status` means."""
+        return tuple(g.message for g in self.guards)
+
+
+def build(config: RunConfig) -> Simulation:
+    """The fluid, system, step, initial positions, observers and guards of a config."""
+    cfg = config
+    grid = Grid(cfg.grid.N, cfg.grid.L)
+    c = cfg.c
+    center = np.full(3, cfg.grid.L / 2)
+    membrane, mesh, reference = np.zeros((0, 3)), None, None
+    if cfg.membrane.enabled:
+        V, mesh = icosphere(cfg.membrane.subdivisions)
+        membrane = center + cfg.membrane.radius * V
+        reference = reference_geometry(jnp.asarray(membrane), mesh)
+    solutes = _initial_solutes(cfg, center)
+    cells = make_cell_grid(membrane, c, cfg.grid.L) if cfg.confinement.kind == "membrane" else None
+    context = Context(cfg, membrane, mesh, reference, center, cells)
+    terms = []
+    for spec in TERMS:
+        params = spec.params(context)
+        if params is not None:
+            terms.append(Term(spec.name, spec.energy, jax.tree_util.tree_map(jnp.asarray, params)))
+    gamma_solute = 6 * np.pi * cfg.fluid.mu * cfg.solutes.stokes_radius
+    mobility = np.concatenate([np.full(len(membrane), 1 / cfg.membrane.gamma), np.full(len(solutes), 1 / gamma_solute)])
+    system = ImmersedSystem(len(membrane), len(solutes), cfg.membrane.slip if cfg.membrane.enabled else "isotropic",
+                            tuple(terms), jnp.asarray(mobility), mesh)
+    fluid = Fluid(grid, cfg.fluid.rho, cfg.fluid.mu, cfg.kT, c, cfg.fluid.thermal)
+    stepper = make_stepper(fluid, system, cfg.time.dt, cfg.time.scheme)
+    key, key_initial = jax.random.split(jax.random.key(cfg.seed))
+    return Simulation(cfg, fluid, system, stepper, key, key_initial, np.concatenate([membrane, solutes]),
+                      _observers(cfg, system), _guards(cfg, system, center, cells))
+
+
+def _initial_solutes(cfg: RunConfig, center):
+    """``solutes.positions``, or uniform in the box (no confinement) or in the free ball inside
+    the confinement's 2c shell; the two particles of a dimer start together (Fig. 7)."""
+    rng = np.random.default_rng(cfg.seed)
+    n_p = cfg.solutes.count
+    solutes = read_positions(cfg)
+    if solutes is None:
+        if cfg.confinement.kind == "none":
+            solutes = rng.uniform(0, cfg.grid.L, size=(n_p, 3))
+        else:
+            free = cfg.confining_radius() - 2 * cfg.c
+            u = rng.normal(size=(n_p, 3))
+            u /= np.linalg.norm(u, axis=1, keepdims=True)
+            solutes = center + u * free * rng.uniform(size=(n_p, 1)) ** (1 / 3)
+    if cfg.solutes.dimers:
+        solutes[1::2] = solutes[0::2]
+    return solutes
+
+
+def _observers(cfg: RunConfig, system: ImmersedSystem) -> tuple:
+    """The time series (docs/output.md) that apply to this config, in the order they are written.
+    The one place to touch for a new observable."""
+    grid, rho, dt, c = Grid(cfg.grid.N, cfg.grid.L), cfg.fluid.rho, cfg.time.dt, cfg.c
+    out = [Observer("time", lambda st, s: s.step * dt),
+           Observer("temperature", lambda st, s: temperature(s.u_hat, grid, rho))]
+    out += [Observer(f"energy_{term.name}", _term_energy(i, dt)) for i, term in enumerate(system.terms)]
+    if system.n_membrane:
+        volume = lambda st, s: membrane_volume(st.system.split(s.X).membrane, st.system.mesh)  # noqa: E731
+        out += [Observer("volume", volume),
+                Observer("radius", lambda st, s: sphere_radius(volume(st, s))),
+                Observer("pressure_jump", lambda st, s: pressure_jump(
+                    pressure_field(st, s), centroid(st.system.split(s.X).membrane), grid, c))]
+    if cfg.confinement.kind == "sphere":  # the interaction term is the well (4.8)
+        def wall(st, s):
+            p = st.system.term("interaction").params
+            return wall_pressure(st.system.split(s.X).solutes, p["center"], p["radius"], p["strength"], p["c"])
+
+        out.append(Observer("wall_pressure", wall))
+    return tuple(out)
+
+
+def _term_energy(index: int, dt: float):
+    def value(stepper, state):
+        system = stepper.system
+        return system.terms[index](system.split(state.X), state.step * dt)
+
+    return value
+
+
+def _guards(cfg: RunConfig, system: ImmersedSystem, center, cells) -> tuple:
+    """The divergence checks of this config, evaluated at every record. The one place to touch
+    for a new check."""
+    guards = [finite_guard()]
+    if cfg.confinement.kind == "sphere":
+        guards.append(ball_escape_guard(center, cfg.confinement.radius + 2 * cfg.c))
+    if cfg.confinement.kind == "membrane":
+        guards.append(membrane_escape_guard())
+    if system.n_membrane:
+        guards.append(inverted_triangle_guard())
+    if cells is not None:
+        guards.append(cell_overflow_guard(cells))
+    return tuple(guards)

@@ -1,0 +1,136 @@
+"""The registry of energy terms: which config switches each term of Ẽ (3.37) on, and with what
+parameters. The one place to touch when adding an energy.
+
+Each :class:`TermSpec` pairs an energy ``energy(points, params, t)`` (points: a
+:class:`sibm.energy.Points`) with ``params(context)``, which returns the term's parameters (a
+pytree) for a config, or ``None`` when the config leaves the term off; an absent term is neither
+computed nor written. ``invariances`` and ``scaling`` are the symmetries the tests check for every
+registered term (tests/test_terms.py); ``example`` are the config keys that switch it on there.
+
+Adding a term, e.g. c·ln A: a function of the positions in :mod:`sibm.membrane`, one entry below
+and its config field in :mod:`sibm.config`; forces, ``energy_<name>`` in the time series,
+summary.json and ``sibm check`` follow.
+"""
+
+from typing import Any, Callable, NamedTuple, Optional
+
+import jax.numpy as jnp
+import numpy as np
+
+from sibm.config import RunConfig
+from sibm.membrane import Reference, area_energy, bending_energy, shear_energy, tension_energy
+from sibm.mesh import Mesh
+from sibm.solutes import (
+    CellGrid,
+    spring_energy,
+    wall_energy_all_pairs,
+    wall_energy_cells,
+    wall_strength_for_barrier,
+    well_energy,
+    well_strength_for_barrier,
+)
+
+
+class Context(NamedTuple):
+    """What the parameter builders may use besides the config."""
+
+    config: RunConfig
+    membrane: np.ndarray  # (N_v, 3) initial vertex positions (empty without a membrane)
+    mesh: Optional[Mesh]
+    reference: Optional[Reference]  # the initial configuration as the stress-free one
+    center: np.ndarray  # (3,) the box centre
+    cells: Optional[CellGrid]  # the cell list of Θ, when the box is large enough for one
+
+
+class TermSpec(NamedTuple):
+    name: str  # written as energy_<name>; two specs may share a name only if never on together
+    energy: Callable  # energy(points, params, t) -> scalar
+    params: Callable  # params(context) -> pytree, or None: the term is off
+    invariances: frozenset = frozenset()  # of "translation", "rotation"
+    scaling: Optional[float] = None  # p with E(centroid + s(X − centroid)) = sᵖ E(X)
+    example: Any = None  # config overrides (dict) that switch the term on
+
+
+def _membrane_params(ctx: Context, modulus: str, power_law: Optional[bool] = None):
+    """{"mesh", <modulus>, "reference"} when the membrane is on and ``membrane.<modulus>`` > 0
+    (and, for the tension terms, (2.5) or (2.6) is the one ``membrane.area_exponent`` picks)."""
+    m = ctx.config.membrane
+    if not m.enabled or getattr(m, modulus) <= 0:
+        return None
+    if power_law is not None and power_law != (m.area_exponent is not None):
+        return None
+    return {"mesh": ctx.mesh, modulus: getattr(m, modulus), "reference": ctx.reference, "m": m.area_exponent}
+
+
+def bending(points, p, t):
+    return bending_energy(points.membrane, p["mesh"], p["kappa_b"])
+
+
+def tension(points, p, t):
+    return tension_energy(points.membrane, p["mesh"], p["sigma"])
+
+
+def area(points, p, t):
+    return area_energy(points.membrane, p["mesh"], p["sigma"], p["reference"], p["m"])
+
+
+def shear(points, p, t):
+    return shear_energy(points.membrane, p["mesh"], p["kappa_s"], p["reference"])
+
+
+def membrane_wall(points, p, t):
+    if p["cells"] is None:
+        return wall_energy_all_pairs(points.membrane, points.solutes, p["strength"], p["c"], p["L"])
+    return wall_energy_cells(points.membrane, points.solutes, p["strength"], p["c"], p["cells"])
+
+
+def well(points, p, t):
+    return well_energy(points.solutes, p["center"], p["radius"], p["strength"], p["c"])
+
+
+def springs(points, p, t):
+    """Ψ (3.12), switched off from ``solutes.cut_time`` on (§4.4)."""
+    return jnp.where(t < p["cut_time"], spring_energy(points.solutes, p["pairs"], p["K"], p["L"]), 0.0)
+
+
+def _wall_params(ctx: Context):
+    cfg = ctx.config
+    if cfg.confinement.kind != "membrane":
+        return None
+    strength = wall_strength_for_barrier(ctx.membrane, ctx.center, cfg.solutes.barrier_kT * cfg.kT, cfg.c, cfg.grid.L)
+    return {"strength": strength, "c": cfg.c, "L": cfg.grid.L, "cells": ctx.cells}
+
+
+def _well_params(ctx: Context):
+    cfg = ctx.config
+    if cfg.confinement.kind != "sphere":
+        return None
+    return {"center": ctx.center, "radius": cfg.confinement.radius, "c": cfg.c,
+            "strength": float(well_strength_for_barrier(cfg.solutes.barrier_kT * cfg.kT, cfg.c))}
+
+
+def _spring_params(ctx: Context):
+    s = ctx.config.solutes
+    if not s.dimers:
+        return None
+    return {"pairs": np.arange(s.count).reshape(-1, 2), "K": s.spring_k, "L": ctx.config.grid.L,
+            "cut_time": s.cut_time if s.cut_time is not None else np.inf}
+
+
+_MEMBRANE = {"membrane": {"enabled": True, "subdivisions": 1, "radius": 20.0}}
+_VESICLE = {**_MEMBRANE, "solutes": {"count": 4}, "confinement": {"kind": "membrane"}}
+_RIGID = frozenset({"translation", "rotation"})
+
+TERMS = (
+    TermSpec("bending", bending, lambda ctx: _membrane_params(ctx, "kappa_b"), _RIGID, 0.0, _MEMBRANE),
+    TermSpec("tension", tension, lambda ctx: _membrane_params(ctx, "sigma", power_law=False), _RIGID, 2.0, _MEMBRANE),
+    TermSpec("area", area, lambda ctx: _membrane_params(ctx, "sigma", power_law=True), _RIGID, None,
+             {"membrane": {**_MEMBRANE["membrane"], "area_exponent": 2.0}}),
+    TermSpec("shear", shear, lambda ctx: _membrane_params(ctx, "kappa_s"), _RIGID, 0.0, _MEMBRANE),
+    TermSpec("interaction", membrane_wall, _wall_params, frozenset({"translation"}), None, _VESICLE),
+    TermSpec("interaction", well, _well_params, frozenset(), None,
+             {"solutes": {"count": 4}, "confinement": {"kind": "sphere", "radius": 20.0}}),
+    TermSpec("springs", springs, _spring_params, _RIGID, 2.0,
+             {"solutes": {"count": 4, "dimers": True, "spring_k": 1e5}}),
+)
+"""Every energy term the package knows, in the order they are summed and written."""

@@ -1,0 +1,201 @@
+"""Runs that cannot be wedged, cut short or corrupted: one compilation per block length, a
+resumable folder from the first moment, a lock, checkpoint generations with checksums, resume that
+validates before it changes anything, and bad command lines refused with exit 2."""
+
+import json
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+
+from sibm import io, runfolder
+from sibm.cli import main
+from sibm.config import load_config
+from sibm.integrator import simulate
+
+from test_cli import TINY, _assert_same_run
+
+
+def _files(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+def test_a_run_compiles_its_block_once_and_once_more_for_a_shorter_last_block(tmp_path):
+    """60 steps in blocks of 14 (records every 2): blocks of 14, 14, 14, 14, 4 steps, two programs."""
+    config = load_config(TINY, ["time.steps=60", "output.checkpoint_every=14", "output.snapshot_every=14"])
+    before = simulate._cache_size()
+    assert runfolder.start(config, tmp_path / "run", quiet=True).value == "done"
+    assert simulate._cache_size() - before == 2
+    series, _, _ = io.read_trajectory(tmp_path / "run")
+    np.testing.assert_array_equal(series["step"], np.arange(0, 61, 2))  # exactly time.steps, every record
+
+
+def test_interrupted_before_the_first_record_the_folder_resumes(tmp_path, monkeypatch):
+    """The step-0 checkpoint comes first: a run stopped right after it (before trajectory.h5 holds
+    anything) resumes, bit for bit the run that was not stopped."""
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    assert main(["run", str(TINY), "--out", str(full), "--quiet"]) == 0
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(runfolder, "_run", killed)
+        assert main(["run", str(TINY), "--out", str(cut), "--quiet"]) == 130
+    assert int(io.load_checkpoint(cut)["n_records"]) == 0
+    (cut / io.TRAJECTORY).unlink()  # even without the trajectory
+    assert main(["resume", str(cut), "--quiet"]) == 0
+    _assert_same_run(full, cut)
+
+
+def test_a_folder_in_use_is_refused_with_the_holders_pid(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(TINY), "--out", str(out), "--quiet", "--set", "time.steps=10"]) == 0
+    with io.FolderLock(out):
+        before = _files(out)
+        assert main(["resume", str(out), "--steps", "10", "--quiet"]) == 2
+        assert "in use by another sibm process (PID " in capsys.readouterr().err
+        assert _files(out) == before
+
+
+def test_a_corrupt_checkpoint_falls_back_to_the_previous_generation(tmp_path, capsys):
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert main(["run", str(TINY), "--out", str(full), "--quiet"]) == 0
+    assert main(["run", str(TINY), "--out", str(part), "--quiet", "--set", "time.steps=30"]) == 0
+    assert int(io.load_checkpoint(part)["step"]) == 30
+    data = (part / io.CHECKPOINT).read_bytes()
+    (part / io.CHECKPOINT).write_bytes(data[: len(data) // 2])  # truncated
+    assert main(["resume", str(part), "--steps", "20", "--quiet"]) == 0  # 20 more steps from step 20
+    assert "using the previous generation checkpoint.prev.npz" in capsys.readouterr().err
+    _assert_same_run(full, part)  # the records after step 20 recomputed
+
+
+def test_a_checksum_mismatch_is_caught(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", str(TINY), "--out", str(out), "--quiet", "--set", "time.steps=20"]) == 0
+    arrays = io.load_checkpoint(out)
+    arrays["X"] = arrays["X"] + 1e-12
+    checksum = io._load_verified(out / io.CHECKPOINT)  # the stored one verifies
+    assert "X" in checksum
+    np.savez(out / io.CHECKPOINT, **arrays, checksum=np.asarray("0" * 64))
+    shutil.copy(out / io.CHECKPOINT, out / io.CHECKPOINT_PREVIOUS)
+    with pytest.raises(io.FolderError, match="checksum mismatch"):
+        io.load_checkpoint(out)
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("random checkpoints", "no checkpoint that loads"),
+    ("random trajectory", "trajectory.h5"),
+    ("deleted trajectory", "trajectory.h5"),
+    ("short trajectory", "fewer than the checkpoint's"),
+    ("edited config", "solutes.count = 6 differs from the checkpoint's 5"),
+    ("state of another size", "solutes.count = 6 differs"),
+])
+def test_resume_refuses_a_damaged_folder_and_changes_nothing(tmp_path, capsys, damage, message):
+    out = tmp_path / "run"
+    assert main(["run", str(TINY), "--out", str(out), "--quiet", "--set", "time.steps=20"]) == 0
+    rng = np.random.default_rng(0)
+    if damage == "random checkpoints":
+        for name in (io.CHECKPOINT, io.CHECKPOINT_PREVIOUS):
+            (out / name).write_bytes(rng.bytes(3000))
+    elif damage == "random trajectory":
+        (out / io.TRAJECTORY).write_bytes(rng.bytes(3000))
+    elif damage == "deleted trajectory":
+        (out / io.TRAJECTORY).unlink()
+    elif damage == "short trajectory":
+        with h5py.File(out / io.TRAJECTORY, "a") as f:
+            f["series/time"].resize(3, axis=0)
+    else:
+        text = (out / io.CONFIG).read_text().replace("count = 5", "count = 6")
+        (out / io.CONFIG).write_text(text)
+    before = _files(out)
+    assert main(["resume", str(out), "--steps", "10", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+    assert _files(out) == before
+
+
+def test_resume_allows_a_new_length_and_output_cadence(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", str(TINY), "--out", str(out), "--quiet", "--set", "time.steps=20"]) == 0
+    text = (out / io.CONFIG).read_text().replace("every = 2", "every = 5").replace("snapshot_every = 10", "snapshot_every = 20")
+    (out / io.CONFIG).write_text(text.replace("checkpoint_every = 10", "checkpoint_every = 20"))
+    assert main(["resume", str(out), "--steps", "20", "--quiet"]) == 0
+    series, _, _ = io.read_trajectory(out)
+    np.testing.assert_array_equal(series["step"], np.r_[np.arange(0, 21, 2), np.arange(25, 41, 5)])
+
+
+def test_out_must_be_a_new_or_empty_folder(tmp_path, capsys):
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "notes.txt").write_text("mine")
+    assert main(["run", str(TINY), "--out", str(busy), "--quiet"]) == 2
+    assert "a non-empty folder that is not a run" in capsys.readouterr().err
+    assert [p.name for p in busy.iterdir()] == ["notes.txt"]
+    assert main(["run", str(TINY), "--out", str(tmp_path / ("x" * 300)), "--quiet"]) == 2
+    assert "cannot be written" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["run", str(TINY), "--out", str(empty), "--quiet", "--set", "time.steps=10"]) == 0
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["theory", "--particles", "-5"], "--particles -5"),
+    (["theory", "--particles", "100", "--sigma", "0"], "--sigma 0.0"),
+    (["theory", "--particles", "100", "--T", "inf"], "--T inf"),
+    (["theory", "--particles", "100", "--vertices", "2"], "--vertices 2"),
+    (["bench", "--sizes", "7"], "--sizes 7"),
+    (["resume", "/nonexistent/run"], "not a run folder"),
+    (["resume", str(TINY.parent), "--steps", "0"], "not a run folder"),
+])
+def test_bad_command_lines_exit_2_with_one_line(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+
+
+def test_theory_json_is_valid(capsys):
+    assert main(["theory", "--particles", "100"]) == 0
+    assert json.loads(capsys.readouterr().out)["radius_nm"] == pytest.approx(100.0, rel=1e-4)
+
+
+def test_an_internal_error_exits_70_with_one_line_and_a_log(tmp_path, monkeypatch, capsys):
+    def broken(config):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(runfolder, "build", broken)
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(TINY), "--out", str(tmp_path / "run"), "--quiet"]) == 70
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "internal error: RuntimeError: a bug" in err
+    assert "Traceback" in (tmp_path / "sibm-error.log").read_text()
+
+
+def test_ctrl_c_before_the_first_block_leaves_a_resumable_folder(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "sibm", "run", str(TINY), "--out", str(out), "--quiet"],
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (out / io.CONFIG).exists() and time.time() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert main(["resume", str(out), "--quiet"]) == 0
+    reference = tmp_path / "reference"
+    assert main(["run", str(TINY), "--out", str(reference), "--quiet"]) == 0
+    _assert_same_run(reference, out)
+
+
+def test_plot_of_a_damaged_trajectory_is_bad_input(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(TINY), "--out", str(out), "--quiet", "--set", "time.steps=10"]) == 0
+    (out / io.TRAJECTORY).write_bytes((out / io.TRAJECTORY).read_bytes()[:100])
+    assert main(["plot", str(out)]) == 2
+    assert "trajectory.h5': cannot be read" in capsys.readouterr().err
