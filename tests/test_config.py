@@ -82,8 +82,7 @@ def test_examples_load_and_round_trip(path):
     config = load_config(path)
     text = to_toml(config)
     again = parse_config(tomllib.loads(text))
-    resolved = config.model_copy(update={"fluid": config.fluid.model_copy(update={"kernel_width": config.c})})
-    assert again == resolved
+    assert again == config_module.resolve(config)
     assert to_toml(again) == text
 
 
@@ -92,7 +91,7 @@ def test_integer_for_a_float_is_stored_and_written_as_a_float():
     assert type(config.grid.L) is float and config.grid.L == 500.0
     text = to_toml(config)
     assert "L = 500.0\n" in text and "kernel_width = 8.0\n" in text
-    assert parse_config(tomllib.loads(text)) == config
+    assert parse_config(tomllib.loads(text)) == config_module.resolve(config)
 
 
 @pytest.mark.parametrize("data", [

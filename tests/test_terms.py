@@ -106,8 +106,8 @@ def test_terms_that_are_off_are_absent():
     assert sim.system.terms == () and not any(o.name.startswith("energy_") for o in sim.observers)
     vesicle = {**BASE, "membrane": {"enabled": True, "subdivisions": 1, "radius": 20.0, "kappa_b": 0.0}}
     names = [t.name for t in build(parse_config(vesicle)).system.terms]
-    assert names == ["tension", "shear"]
-    vesicle["membrane"]["area_exponent"] = 3.0
+    assert names == ["tension", "shear", "scale"]
+    vesicle["membrane"].update(area_exponent=3.0, scale_entropy_correction=False)
     assert [t.name for t in build(parse_config(vesicle)).system.terms] == ["area", "shear"]
 
 
@@ -122,3 +122,21 @@ def test_area_power_law_from_config_is_2_6():
     for s in (1.1, 0.9):
         e = float(sim.system.term("area")(sim.system.split(center + s * (X - center))))
         assert e == pytest.approx(sigma * abs(s**2 - 1) ** 1.5 * A0, rel=1e-12)
+
+
+def test_scale_entropy_term_is_a_log_of_the_area():
+    """Ẽ_scale(c + s(X − c)) − Ẽ_scale(X) = 3(N_v − 1) k_BT ln s exactly, and its force is
+    −(3/2)(N_v − 1) k_BT ∇A/A: an extra tension 3(N_v − 1)k_BT/(2A) and nothing else (it cannot
+    change the law of the shapes, only of the scale)."""
+    from sibm.mesh import total_area
+
+    spec = next(s for s in TERMS if s.name == "scale")
+    sim, term, X, _ = _setup(spec, seed=4)
+    n_v, kT = sim.system.n_membrane, sim.config.kT
+    energy = _energy(sim, term)
+    centroid = X.mean(axis=0)
+    for s in (0.7, 1.3):
+        assert float(energy(centroid + s * (X - centroid))) - float(energy(X)) == pytest.approx(3 * (n_v - 1) * kT * np.log(s), rel=1e-12)
+    area = lambda Y: total_area(sim.system.split(Y).membrane, sim.system.mesh)  # noqa: E731
+    expected = -1.5 * (n_v - 1) * kT * np.asarray(jax.grad(area)(X)) / float(area(X))
+    np.testing.assert_allclose(-np.asarray(jax.grad(energy)(X)), expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())

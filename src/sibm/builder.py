@@ -12,17 +12,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm.config import RunConfig, read_positions
+from sibm.config import DEFAULT_VERTEX_DRAG, RunConfig, read_positions
 from sibm.energy import ImmersedSystem, Term
 from sibm.fluid import equilibrium_velocity
 from sibm.grid import Grid
 from sibm.integrator import Fluid, State, make_stepper
 from sibm.membrane import reference_geometry
-from sibm.mesh import icosphere
+from sibm.mesh import icosphere, vertex_areas
 from sibm.observables import (
     centroid,
     membrane_volume,
     modal_temperature,
+    number_density,
     pressure_field,
     pressure_jump,
     temperature,
@@ -114,8 +115,8 @@ def build(config: RunConfig) -> Simulation:
         params = spec.params(context)
         if params is not None:
             terms.append(Term(spec.name, spec.energy, jax.tree_util.tree_map(jnp.asarray, params)))
-    gamma_solute = 6 * np.pi * cfg.fluid.mu * cfg.solutes.stokes_radius
-    mobility = np.concatenate([np.full(len(membrane), 1 / cfg.membrane.gamma), np.full(len(solutes), 1 / gamma_solute)])
+    mobility = np.concatenate([_vertex_mobility(cfg, membrane, mesh),
+                               np.full(len(solutes), 1 / (6 * np.pi * cfg.fluid.mu * cfg.solutes.stokes_radius))])
     system = ImmersedSystem(len(membrane), len(solutes), cfg.membrane.slip if cfg.membrane.enabled else "isotropic",
                             tuple(terms), jnp.asarray(mobility), mesh)
     fluid = Fluid(grid, cfg.fluid.rho, cfg.fluid.mu, cfg.kT, c, cfg.fluid.thermal)
@@ -123,6 +124,14 @@ def build(config: RunConfig) -> Simulation:
     key, key_initial = jax.random.split(jax.random.key(cfg.seed))
     return Simulation(cfg, fluid, system, stepper, key, key_initial, np.concatenate([membrane, solutes]),
                       _observers(cfg, system), _guards(cfg, system, center, cells))
+
+
+def _vertex_mobility(cfg: RunConfig, membrane, mesh):
+    """1/γ_k of the membrane vertices (2.18): 1/``membrane.gamma`` each, or, with a permeability P,
+    P/A_k with A_k the vertex's (barycentric) area in the reference configuration."""
+    if cfg.membrane.permeability is not None and len(membrane):
+        return cfg.membrane.permeability / np.asarray(vertex_areas(jnp.asarray(membrane), mesh))
+    return np.full(len(membrane), 1 / (cfg.membrane.gamma or DEFAULT_VERTEX_DRAG))
 
 
 def _initial_solutes(cfg: RunConfig, center):
@@ -157,6 +166,9 @@ def _observers(cfg: RunConfig, system: ImmersedSystem) -> tuple:
                 Observer("radius", lambda st, s: sphere_radius(volume(st, s))),
                 Observer("pressure_jump", lambda st, s: pressure_jump(
                     pressure_field(st, s), centroid(st.system.split(s.X).membrane), grid, c))]
+        if system.n_solutes:
+            out.append(Observer("solute_density", lambda st, s: number_density(
+                st.system.split(s.X).solutes, centroid(st.system.split(s.X).membrane), cfg.grid.L, c)))
     if cfg.confinement.kind == "sphere":  # the interaction term is the well (4.8)
         def wall(st, s):
             p = st.system.term("interaction").params

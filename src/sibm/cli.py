@@ -51,6 +51,7 @@ def _check(args):
           f"{sim.system.n_membrane} membrane vertices, {sim.system.n_solutes} solutes; dt = {config.time.dt:g} ns, "
           f"{config.time.steps} steps")
     print("energy terms: " + (", ".join(t.name for t in sim.system.terms) or "none"))
+    confined = _check_vesicle(sim)
     state = sim.initial_state()
     run = jax.jit(lambda st, s: advance(st, s, sim.key, 5))
     jax.block_until_ready(run(sim.stepper, state))
@@ -60,7 +61,7 @@ def _check(args):
     print(f"cost: {1e3 * per_step:.1f} ms per step here, about {per_step * config.time.steps / 60:.1f} min for the run")
     if not sim.system.terms:
         print("stability: no forces, the fluid integrator is unconditionally stable")
-        return EXIT_OK
+        return EXIT_OK if confined else EXIT_UNSTABLE
     est = estimate_stability(sim.stepper, sim.X0)
     stable = est.stable
     print(f"stability: {_describe(est)} at the initial configuration")
@@ -74,7 +75,41 @@ def _check(args):
             print(f"stability after a thermal probe of {probe.steps} steps: {_rate_limit(e)}: "
                   f"{'stable' if probe.stable else 'UNSTABLE'} at dt = {e.dt:g} ns (spectral radius {e.spectral_radius:.4f})")
             stable = stable and probe.stable
-    return EXIT_OK if stable else EXIT_UNSTABLE
+    return EXIT_OK if stable and confined else EXIT_UNSTABLE
+
+
+def _check_vesicle(sim) -> bool:
+    """Print the vesicle's crumpling estimate, volume relaxation time and weakest crossing barrier;
+    False when the barrier cannot be expected to hold the solutes over the run."""
+    import numpy as np
+
+    from sibm import theory
+    from sibm.solutes import weakest_crossing_energy
+
+    cfg, system = sim.config, sim.system
+    if not system.n_membrane:
+        return True
+    m, kT, n_v = cfg.membrane, cfg.kT, system.n_membrane
+    excess = theory.excess_area_estimate(n_v, m.radius, kT, m.kappa_b, m.sigma)
+    print(f"membrane: {n_v} vertices, kappa_b = {m.kappa_b / kT:.3g} k_BT; estimated thermal excess area "
+          f"ΔA/A ≈ {excess:.3g}" + ("  WARNING: above 0.1, the membrane crumples (raise membrane.kappa_b, "
+                                   "docs/theory.md)" if excess > 0.1 else ""))
+    if cfg.solutes.count and m.sigma > 0:
+        R = float(theory.equilibrium_radius(cfg.solutes.count, kT, m.sigma))
+        mobility = np.asarray(system.mobility[:n_v])
+        P = float(np.mean(mobility) * 4 * np.pi * m.radius**2 / n_v) if m.permeability is None else m.permeability
+        print(f"membrane: permeability {P:.4g} nm ns⁻¹ per amu nm⁻¹ ns⁻², volume relaxation time "
+              f"τ_V = R²/(4σP) ≈ {float(theory.volume_relaxation_time(R, m.sigma, P)):.4g} ns at R = {R:.4g} nm (4.19)")
+    if cfg.confinement.kind != "membrane":
+        return True
+    wall = system.term("interaction").params
+    barrier = weakest_crossing_energy(sim.X0[:n_v], system.mesh, float(wall["strength"]), cfg.c, cfg.grid.L) / kT
+    needed = float(np.log(cfg.solutes.count * cfg.time.steps))
+    held = barrier > needed
+    print(f"confinement: the weakest crossing (the centre of the largest triangle) costs {barrier:.3g} k_BT; "
+          f"{'enough' if held else 'TOO LOW'}: N_p × steps × exp(−barrier/k_BT) must stay below 1, "
+          f"i.e. barrier > ln(N_p × steps) = {needed:.3g} k_BT (refine the mesh or raise solutes.barrier_kT)")
+    return held
 
 
 def _describe(est) -> str:
@@ -192,8 +227,9 @@ def parser():
     q.add_argument("--particles", type=int, required=True, help="number of solutes N_p")
     q.add_argument("--sigma", type=float, default=units.SURFACE_TENSION, help="surface tension, amu ns^-2 (Table 2)")
     q.add_argument("--T", type=float, default=units.TEMPERATURE, help="temperature, K (Table 2)")
-    q.add_argument("--vertices", type=int, help="membrane vertices N_v: also the radius with their N_v − 1 "
-                   "degrees of freedom of scale (docs/theory.md)")
+    q.add_argument("--vertices", type=int, help="membrane vertices N_v: also the radius of the literal model "
+                   "(membrane.scale_entropy_correction = false), whose N_v − 1 degrees of freedom of scale push "
+                   "like particles (docs/theory.md); radius_nm is (4.19), the equilibrium of the corrected model")
     q.set_defaults(func=_theory)
     q = sub.add_parser("parameters", help="print docs/parameters.md: every config key, its meaning and default")
     q.set_defaults(func=_parameters)

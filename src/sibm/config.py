@@ -36,6 +36,10 @@ Int64 = Annotated[int, Field(lt=2**63)]  # TOML integers are 64-bit; tomllib rea
 MEMORY_WORDS_PER_POINT = 40
 
 
+DEFAULT_VERTEX_DRAG = 5e6
+"""membrane.gamma when neither it nor membrane.permeability is given, amu ns⁻¹."""
+
+
 class GridConfig(_Section):
     N: Int64 = Field(units.GRID_POINTS, description="grid points per direction (even, ≥ 8; the run's memory, "
                      f"estimated as {MEMORY_WORDS_PER_POINT} N³ × 8 bytes, must fit in the machine's); (3.17)")
@@ -65,9 +69,16 @@ class MembraneConfig(_Section):
     sigma: float = Field(units.SURFACE_TENSION, ge=0, description="surface tension σ, amu ns⁻²; (2.5)")
     kappa_b: float = Field(units.BENDING_MODULUS, ge=0, description="bending modulus κ_b, amu nm² ns⁻²; (2.4)")
     kappa_s: float = Field(units.SHEAR_MODULUS, ge=0, description="shear modulus κ_s, amu ns⁻²; (2.9)")
+    scale_entropy_correction: bool = Field(True, description="add Ẽ_scale = (3/2)(N_v − 1) k_BT ln(A/A₀), which "
+                                           "cancels the mesh's scale entropy so that the equilibrium is (4.19) for "
+                                           "any mesh (docs/theory.md); false: the paper's literal model")
     area_exponent: Optional[float] = Field(None, ge=1, description="m of the area power law (2.6), which then "
                                            "replaces the tension energy (2.5) with the same σ; unset: (2.5)")
-    gamma: float = Field(5e6, gt=0, description="slip drag per vertex γ, amu ns⁻¹; (2.18), sets the permeability")
+    gamma: Optional[float] = Field(None, gt=0, description=f"slip drag per vertex γ, amu ns⁻¹; (2.18); default "
+                                   f"{DEFAULT_VERTEX_DRAG:g} unless membrane.permeability is set")
+    permeability: Optional[float] = Field(None, gt=0, description="permeability P, the slip velocity per unit pressure, "
+                                          "nm ns⁻¹ / (amu nm⁻¹ ns⁻²): γ_k = A_k/P with A_k the vertex's reference "
+                                          "area, the same physics on any mesh; instead of membrane.gamma")
     slip: Literal["isotropic", "normal"] = Field("isotropic", description="Υ⁻¹ = γ⁻¹I or γ⁻¹nnᵀ; §2")
 
 
@@ -146,6 +157,9 @@ class RunConfig(_Section):
         for key, is_set in (("spring_k", sol.spring_k > 0), ("cut_time", sol.cut_time is not None)):
             if is_set and not sol.dimers:
                 raise ValueError(f"solutes.{key} = {getattr(sol, key):g}: needs solutes.dimers = true")
+        if self.membrane.gamma is not None and self.membrane.permeability is not None:
+            raise ValueError(f"membrane.gamma = {self.membrane.gamma:g} and membrane.permeability = "
+                             f"{self.membrane.permeability:g}: give one of the two")
         if self.membrane.enabled:
             r = self.membrane.radius + 2 * self.c
             if 2 * r >= L:
@@ -264,10 +278,19 @@ def read_positions(config: RunConfig) -> Optional[np.ndarray]:
     return X
 
 
-def to_toml(config: RunConfig) -> str:
-    """The fully resolved configuration as TOML (every default written out)."""
+def resolve(config: RunConfig) -> RunConfig:
+    """The config with the defaults that depend on other keys written in: the kernel width c = h,
+    and γ = DEFAULT_VERTEX_DRAG when neither membrane.gamma nor membrane.permeability is given."""
     data = config.model_dump()
     data["fluid"]["kernel_width"] = config.c
+    if config.membrane.permeability is None:
+        data["membrane"]["gamma"] = config.membrane.gamma or DEFAULT_VERTEX_DRAG
+    return RunConfig.model_validate(data)
+
+
+def to_toml(config: RunConfig) -> str:
+    """The fully resolved configuration (:func:`resolve`) as TOML, every default written out."""
+    data = resolve(config).model_dump()
     lines = [f"seed = {_toml_value(data.pop('seed'))}"]
     for section, values in data.items():
         lines.append(f"\n[{section}]")
@@ -328,6 +351,8 @@ modulus is 0 is left out of the run (not computed, not written): see docs/archit
 def _default_text(section: str, key: str, value) -> str:
     if section == "fluid" and key == "kernel_width":
         return "h (= L/N)"
+    if section == "membrane" and key == "gamma":
+        return f"{DEFAULT_VERTEX_DRAG:g} (without permeability)"
     if value is None:
         return "not set"
     if isinstance(value, bool):

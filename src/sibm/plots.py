@@ -36,9 +36,10 @@ def plot_run(folder: Path) -> list[Path]:
             R = theory.equilibrium_radius(count, kT, config.membrane.sigma) if count else np.nan
             a.axhline(R, ls="--", color="k", lw=0.8, label=f"(4.19), {label}: {R:.1f} nm")
             b.axhline(4 * np.pi / 3 * R**3, ls="--", color="k", lw=0.8)
-            R = theory.discrete_equilibrium_radius(count, n_vertices, kT, config.membrane.sigma)
-            a.axhline(R, ls=":", color="C2", lw=0.8, label=f"with the {n_vertices} vertices' entropy, {label}: {R:.1f} nm")
-            b.axhline(4 * np.pi / 3 * R**3, ls=":", color="C2", lw=0.8)
+            if not config.membrane.scale_entropy_correction:  # the literal model: the vertices push too
+                R = theory.discrete_equilibrium_radius(count, n_vertices, kT, config.membrane.sigma)
+                a.axhline(R, ls=":", color="C2", lw=0.8, label=f"with the {n_vertices} vertices' entropy, {label}: {R:.1f} nm")
+                b.axhline(4 * np.pi / 3 * R**3, ls=":", color="C2", lw=0.8)
         if config.solutes.cut_time is not None:
             for ax in (a, b):
                 ax.axvline(config.solutes.cut_time, color="C3", ls=":", label="springs cut")

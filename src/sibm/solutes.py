@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm.kernel import phi
+from sibm.mesh import face_areas
 
 
 def minimum_image(d, L):
@@ -137,6 +138,15 @@ def barrier_climbs(X_membrane, center, c, L, directions: int = 64, seed: int = 0
         return np.asarray(jnp.sum(theta(_pair_distance(d), c), axis=1))
 
     return per_point(center + R * u) - per_point(center + (R - c) * u)
+
+
+def weakest_crossing_energy(X_membrane, mesh, strength, c, L):
+    """Θ summed over the vertices (3.9) at the centroid of the largest triangle: the lowest energy
+    a solute must reach to cross the membrane through a triangle (bulk energy 0)."""
+    X = jnp.asarray(X_membrane)
+    face = mesh.faces[int(np.argmax(np.asarray(face_areas(X, mesh))))]
+    point = jnp.mean(X[face], axis=0)
+    return float(strength * jnp.sum(theta(_pair_distance(minimum_image(point - X, L)), c)))
 
 
 def wall_strength_for_barrier(X_membrane, center, barrier, c, L, directions: int = 64, seed: int = 0):

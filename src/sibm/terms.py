@@ -19,7 +19,7 @@ import numpy as np
 
 from sibm.config import RunConfig
 from sibm.membrane import Reference, area_energy, bending_energy, shear_energy, tension_energy
-from sibm.mesh import Mesh
+from sibm.mesh import Mesh, total_area
 from sibm.solutes import (
     CellGrid,
     spring_energy,
@@ -78,6 +78,13 @@ def shear(points, p, t):
     return shear_energy(points.membrane, p["mesh"], p["kappa_s"], p["reference"])
 
 
+def scale_entropy(points, p, t):
+    """Ẽ_scale = (3/2)(N_v − 1) k_BT ln(A/A_ref) (``coefficient`` = (3/2)(N_v − 1) k_BT): it multiplies
+    the weight of the membrane's scale s by s^{−3(N_v−1)} and so cancels the vertices' entropy of
+    scale (docs/theory.md); a function of the total area only, it leaves the shapes' law unchanged."""
+    return p["coefficient"] * jnp.log(total_area(points.membrane, p["mesh"]) / p["area_ref"])
+
+
 def membrane_wall(points, p, t):
     if p["cells"] is None:
         return wall_energy_all_pairs(points.membrane, points.solutes, p["strength"], p["c"], p["L"])
@@ -91,6 +98,13 @@ def well(points, p, t):
 def springs(points, p, t):
     """Ψ (3.12), switched off from ``solutes.cut_time`` on (§4.4)."""
     return jnp.where(t < p["cut_time"], spring_energy(points.solutes, p["pairs"], p["K"], p["L"]), 0.0)
+
+
+def _scale_params(ctx: Context):
+    if not (ctx.config.membrane.enabled and ctx.config.membrane.scale_entropy_correction):
+        return None
+    return {"mesh": ctx.mesh, "coefficient": 1.5 * (len(ctx.membrane) - 1) * ctx.config.kT,
+            "area_ref": float(total_area(jnp.asarray(ctx.membrane), ctx.mesh))}
 
 
 def _wall_params(ctx: Context):
@@ -127,6 +141,7 @@ TERMS = (
     TermSpec("area", area, lambda ctx: _membrane_params(ctx, "sigma", power_law=True), _RIGID, None,
              {"membrane": {**_MEMBRANE["membrane"], "area_exponent": 2.0}}),
     TermSpec("shear", shear, lambda ctx: _membrane_params(ctx, "kappa_s"), _RIGID, 0.0, _MEMBRANE),
+    TermSpec("scale", scale_entropy, _scale_params, _RIGID, None, _MEMBRANE),
     TermSpec("interaction", membrane_wall, _wall_params, frozenset({"translation"}), None, _VESICLE),
     TermSpec("interaction", well, _well_params, frozenset(), None,
              {"solutes": {"count": 4}, "confinement": {"kind": "sphere", "radius": 20.0}}),

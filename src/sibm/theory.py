@@ -72,3 +72,18 @@ def soft_well_wall_pressure(n_particles, kT, R, strength, c, samples: int = 200_
     numerator = np.trapezoid(boltzmann * 2 * r, r) - R**2 * boltzmann[-1]
     denominator = 4 * np.pi * R**2 * np.trapezoid(boltzmann * r**2, r)
     return kT * np.asarray(n_particles) * numerator / denominator
+
+
+def volume_relaxation_time(radius, sigma, permeability):
+    """τ_V = R²/(4σP): the time scale on which a spherical vesicle of permeability P (slip velocity
+    per unit pressure) relaxes its volume to the balance N_p k_BT/V = 2σ/R of (4.18), from the
+    linearization of dV/dt = 4πR²P (N_p k_BT/V − 2σ/R) at the balance (docs/theory.md)."""
+    return np.asarray(radius) ** 2 / (4.0 * np.asarray(sigma) * np.asarray(permeability))
+
+
+def excess_area_estimate(n_vertices, radius, kT, kappa_b, sigma):
+    """ΔA/A ≈ (1/8π) Σ_{l=2}^{l_max} 2l k_BT / (κ_b l² + σR²) with l_max = ⌊√N_v⌋: the thermal
+    excess area of a quasi-spherical membrane of N_v vertices (its modes l ≤ l_max), a crumpling
+    warning, not an exact result (docs/theory.md)."""
+    l = np.arange(2, int(np.sqrt(n_vertices)) + 1)
+    return float(np.sum(2 * l * kT / (kappa_b * l**2 + sigma * radius**2)) / (8 * np.pi))

@@ -1,0 +1,95 @@
+"""The vesicle model's choices (docs/theory.md): a permeability per unit area, the volume relaxation
+time it gives, the crumpling estimate and the weakest crossing barrier that `sibm check` reports."""
+
+import numpy as np
+import pytest
+
+from sibm import theory
+from sibm.builder import build
+from sibm.cli import main
+from sibm.config import ConfigError, parse_config, to_toml
+from sibm.kernel import phi
+from sibm.mesh import face_areas, vertex_areas
+from sibm.solutes import weakest_crossing_energy
+from sibm.units import BENDING_MODULUS, BOLTZMANN, SURFACE_TENSION, TEMPERATURE
+
+KT = BOLTZMANN * TEMPERATURE
+VESICLE = {"grid": {"N": 16, "L": 125.0}, "time": {"steps": 20},
+           "membrane": {"enabled": True, "subdivisions": 2, "radius": 30.0},
+           "solutes": {"count": 6}, "confinement": {"kind": "membrane"}}
+
+
+def _with(**membrane):
+    data = {k: dict(v) for k, v in VESICLE.items()}
+    data["membrane"].update(membrane)
+    return data
+
+
+def test_permeability_gives_drag_proportional_to_vertex_area():
+    P = 2e-5
+    sim = build(parse_config(_with(permeability=P)))
+    n_v = sim.system.n_membrane
+    areas = np.asarray(vertex_areas(sim.X0[:n_v], sim.system.mesh))
+    np.testing.assert_allclose(np.asarray(sim.system.mobility[:n_v]), P / areas, rtol=1e-12)
+    assert np.ptp(areas) > 0.05 * areas.mean()  # the icosphere's vertex areas differ: the test can tell
+    # the resolved config keeps the choice: no γ written, the permeability is
+    text = to_toml(sim.config)
+    assert "# gamma = (not set)" in text and f"permeability = {P!r}" in text
+    assert "gamma = 5000000.0" in to_toml(parse_config(VESICLE))  # the default γ, written out
+
+
+def test_gamma_and_permeability_together_are_refused():
+    with pytest.raises(ConfigError, match="membrane.gamma = 1e\\+06 and membrane.permeability = 1e-05: give one"):
+        parse_config(_with(gamma=1e6, permeability=1e-5))
+
+
+def test_volume_relaxation_time_matches_the_linearized_swelling():
+    """dV/dt = 4πR²P(N k_BT/V − 2σ/R) started 1% off the balance relaxes as exp(−t/τ_V)."""
+    n, sigma, P = 100, SURFACE_TENSION, 3e-5
+    R_eq = float(theory.equilibrium_radius(n, KT, sigma))
+    V_eq = 4 * np.pi / 3 * R_eq**3
+    tau = float(theory.volume_relaxation_time(R_eq, sigma, P))
+    V, dt, t_end = 1.01 * V_eq, tau / 2000, tau
+    for _ in range(int(t_end / dt)):  # fourth-order Runge–Kutta
+        def rate(v):
+            R = (v / (4 * np.pi / 3)) ** (1 / 3)
+            return 4 * np.pi * R**2 * P * (n * KT / v - 2 * sigma / R)
+        k1 = rate(V); k2 = rate(V + dt * k1 / 2); k3 = rate(V + dt * k2 / 2); k4 = rate(V + dt * k3)  # noqa: E702
+        V += dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6
+    assert (V - V_eq) / (0.01 * V_eq) == pytest.approx(np.exp(-1.0), rel=0.01)  # 1% deviation: linear to ~1%
+
+
+def test_excess_area_estimate_values():
+    """The crumpling estimate of docs/theory.md at 642 vertices, R = 100 nm, Table 2's σ:
+    ≈ 1.5 for Table 2's κ_b (0.02 k_BT), 0.1 at 1.5 k_BT, 0.01 at 20 k_BT; falls as 1/κ_b."""
+    values = [theory.excess_area_estimate(642, 100.0, KT, kb, SURFACE_TENSION) for kb in (BENDING_MODULUS, 1.5 * KT, 20 * KT)]
+    np.testing.assert_allclose(values, [1.46, 0.111, 0.0108], rtol=0.01)
+    # without tension: (k_BT/4πκ_b) Σ_{l=2}^{25} 1/l (l_max = ⌊√642⌋ = 25)
+    expected = KT / (4 * np.pi * 200 * KT) * np.sum(1.0 / np.arange(2, 26))
+    assert theory.excess_area_estimate(642, 100.0, KT, 200 * KT, 0.0) == pytest.approx(expected, rel=1e-12)
+
+
+def test_weakest_crossing_is_the_sum_over_vertices_at_the_largest_triangle():
+    sim = build(parse_config(VESICLE))
+    n_v, c, L = sim.system.n_membrane, sim.config.c, sim.config.grid.L
+    X, mesh = sim.X0[:n_v], sim.system.mesh
+    strength = float(sim.system.term("interaction").params["strength"])
+    face = mesh.faces[np.argmax(np.asarray(face_areas(X, mesh)))]
+    d = np.linalg.norm(X[face].mean(axis=0) - X, axis=1)
+    expected = strength * np.sum(np.asarray(phi(d / c)) / c)
+    assert weakest_crossing_energy(X, mesh, strength, c, L) == pytest.approx(expected, rel=1e-12)
+
+
+def test_check_refuses_a_barrier_too_low_to_hold_the_solutes_over_the_run(capsys):
+    """With a 1 k_BT barrier the weakest crossing (≈ 1.6 k_BT) is below ln(N_p × steps) = 4.8 k_BT:
+    refused (exit 3); with the default 15 k_BT it holds."""
+    from pathlib import Path
+
+    tiny = Path(__file__).resolve().parents[1] / "examples" / "tiny.toml"
+    sets = ["grid.N=16", "grid.L=125.0", "time.steps=20", "membrane.enabled=true", "membrane.radius=30.0", "membrane.subdivisions=1",
+            "solutes.count=6", "confinement.kind=membrane", "membrane.kappa_s=2.5871e6", "membrane.gamma=5e8"]
+    args = ["check", str(tiny), "--probe-steps", "0", *[f"--set={s}" for s in sets]]
+    assert main(args + ["--set=solutes.barrier_kT=1.0"]) == 3
+    assert "TOO LOW" in capsys.readouterr().out
+    assert main(args) == 0
+    assert "enough" in capsys.readouterr().out
