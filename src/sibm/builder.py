@@ -6,7 +6,7 @@ and ``theory`` all read the physics from here, so nothing is derived twice.
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -80,8 +80,13 @@ class Simulation:
         out["positions"] = state.X
         return out
 
-    def modal_temperature(self, stepper, state: State):
-        """ρL³|û_k|²/(d_k k_B) of (4.7), summed over the records for the time average."""
+    @property
+    def accumulate(self) -> Optional[Callable]:
+        """What the run sums over its records: the modal temperatures ρL³|û_k|²/(d_k k_B) of (4.7),
+        for their time average; None for Monte Carlo (no fluid)."""
+        return None if self.config.time.scheme == "mc" else self._modal_temperature
+
+    def _modal_temperature(self, stepper, state: State):
         return modal_temperature(state.u_hat, self.fluid.grid, self.fluid.rho)
 
     @cached_property
@@ -120,10 +125,14 @@ def build(config: RunConfig) -> Simulation:
     system = ImmersedSystem(len(membrane), len(solutes), cfg.membrane.slip if cfg.membrane.enabled else "isotropic",
                             tuple(terms), jnp.asarray(mobility), mesh)
     fluid = Fluid(grid, cfg.fluid.rho, cfg.fluid.mu, cfg.kT, c, cfg.fluid.thermal)
-    stepper = make_stepper(fluid, system, cfg.time.dt, cfg.time.scheme)
+    X0 = np.concatenate([membrane, solutes])
+    options = {}
+    if cfg.time.scheme == "mc":
+        options = dict(step_size=cfg.mc.step_size, leapfrog_steps=cfg.mc.leapfrog_steps, jitter=cfg.mc.jitter, X=X0)
+    stepper = make_stepper(fluid, system, cfg.time.dt, cfg.time.scheme, **options)
     key, key_initial = jax.random.split(jax.random.key(cfg.seed))
-    return Simulation(cfg, fluid, system, stepper, key, key_initial, np.concatenate([membrane, solutes]),
-                      _observers(cfg, system), _guards(cfg, system, center, cells))
+    return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system),
+                      _guards(cfg, system, center, cells))
 
 
 def _vertex_mobility(cfg: RunConfig, membrane, mesh):
@@ -157,8 +166,9 @@ def _observers(cfg: RunConfig, system: ImmersedSystem) -> tuple:
     """The time series (docs/output.md) that apply to this config, in the order they are written.
     The one place to touch for a new observable."""
     grid, rho, dt, c = Grid(cfg.grid.N, cfg.grid.L), cfg.fluid.rho, cfg.time.dt, cfg.c
-    out = [Observer("time", lambda st, s: s.step * dt),
-           Observer("temperature", lambda st, s: temperature(s.u_hat, grid, rho))]
+    out = [Observer("time", lambda st, s: s.step * dt)]
+    if cfg.time.scheme != "mc":  # Monte Carlo samples no fluid
+        out.append(Observer("temperature", lambda st, s: temperature(s.u_hat, grid, rho)))
     out += [Observer(f"energy_{term.name}", _term_energy(i, dt)) for i, term in enumerate(system.terms)]
     if system.n_membrane:
         volume = lambda st, s: membrane_volume(st.system.split(s.X).membrane, st.system.mesh)  # noqa: E731

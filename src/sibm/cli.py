@@ -59,6 +59,8 @@ def _check(args):
     jax.block_until_ready(run(sim.stepper, state))
     per_step = (time.perf_counter() - t0) / 5
     print(f"cost: {1e3 * per_step:.1f} ms per step here, about {per_step * config.time.steps / 60:.1f} min for the run")
+    if config.time.scheme == "mc":
+        return _check_monte_carlo(sim, state, args.probe_steps) if confined else EXIT_UNSTABLE
     if not sim.system.terms:
         print("stability: no forces, the fluid integrator is unconditionally stable")
         return EXIT_OK if confined else EXIT_UNSTABLE
@@ -76,6 +78,22 @@ def _check(args):
                   f"{'stable' if probe.stable else 'UNSTABLE'} at dt = {e.dt:g} ns (spectral radius {e.spectral_radius:.4f})")
             stable = stable and probe.stable
     return EXIT_OK if stable and confined else EXIT_UNSTABLE
+
+
+def _check_monte_carlo(sim, state, probe_steps: int) -> int:
+    """The HMC settings and the acceptance over a probe; exit 3 when no move is accepted."""
+    from sibm.mc import acceptance_rate
+
+    st = sim.stepper
+    print(f"monte carlo: exact HMC of exp(−Ẽ/k_BT), step size {st.step_size:.4g} nm, {st.leapfrog_steps} leapfrog "
+          f"steps, jitter {st.jitter:g} (no stability limit: a too large step only lowers the acceptance)")
+    if probe_steps == 0:
+        return EXIT_OK
+    _, rate = acceptance_rate(st, state, sim.key, probe_steps)
+    rate = float(rate)
+    advice = "" if 0.3 <= rate <= 0.95 else "  (aim for 0.6–0.9: set mc.step_size, docs/mc.md)"
+    print(f"monte carlo: acceptance {rate:.3g} over {probe_steps} moves{advice}")
+    return EXIT_OK if rate > 0 else EXIT_UNSTABLE
 
 
 def _check_vesicle(sim) -> bool:

@@ -49,8 +49,9 @@ class GridConfig(_Section):
 class TimeConfig(_Section):
     dt: float = Field(units.TIME_STEP, gt=0, description="time step Δt, ns; (3.52)")
     steps: Int64 = Field(2000, ge=1, description="number of time steps, a multiple of output.every")
-    scheme: Literal["explicit"] = Field("explicit", description="time-stepping scheme: the explicit SIBM step "
-                                        "(3.55)–(3.62) (docs/coupling.md); an implicit one is planned")
+    scheme: Literal["explicit", "mc"] = Field("explicit", description="'explicit': the SIBM step (3.55)–(3.62) "
+                                              "(docs/coupling.md); 'mc': exact Monte Carlo samples of exp(−Ẽ/k_BT), no "
+                                              "fluid, one HMC move per step (docs/mc.md); an implicit step is planned")
 
 
 class FluidConfig(_Section):
@@ -97,6 +98,14 @@ class ConfinementConfig(_Section):
     radius: float = Field(125.0, gt=0, description="radius R of the spherical well (4.8), nm")
 
 
+class MonteCarloConfig(_Section):
+    step_size: Optional[float] = Field(None, gt=0, description="HMC leapfrog step ε, nm; default 0.5 (k_BT/λ_max)^½ "
+                                       "with λ_max the largest curvature of Ẽ at the initial positions (docs/mc.md)")
+    leapfrog_steps: Int64 = Field(10, ge=1, description="HMC leapfrog steps L per move (1 is MALA)")
+    jitter: float = Field(0.2, ge=0, lt=1, description="each move's step is drawn from ε(1 ± jitter), against "
+                          "resonances of εL with stiff modes")
+
+
 class OutputConfig(_Section):
     every: Int64 = Field(1, ge=1, description="steps between time-series records")
     snapshot_every: Int64 = Field(100, ge=1, description="steps between position snapshots, a multiple of every")
@@ -114,6 +123,7 @@ class RunConfig(_Section):
     membrane: MembraneConfig = MembraneConfig()
     solutes: SolutesConfig = SolutesConfig()
     confinement: ConfinementConfig = ConfinementConfig()
+    mc: MonteCarloConfig = MonteCarloConfig()
     output: OutputConfig = OutputConfig()
 
     @property
@@ -157,6 +167,12 @@ class RunConfig(_Section):
         for key, is_set in (("spring_k", sol.spring_k > 0), ("cut_time", sol.cut_time is not None)):
             if is_set and not sol.dimers:
                 raise ValueError(f"solutes.{key} = {getattr(sol, key):g}: needs solutes.dimers = true")
+        if self.time.scheme == "mc":
+            if not self.fluid.thermal:
+                raise ValueError("time.scheme = 'mc': samples the thermal equilibrium, needs fluid.thermal = true")
+            if self.membrane.enabled and self.membrane.scale_entropy_correction and sol.count == 0:
+                raise ValueError("time.scheme = 'mc' with membrane.scale_entropy_correction and solutes.count = 0: "
+                                 "no equilibrium (the corrected membrane collapses without solutes, docs/theory.md)")
         if self.membrane.gamma is not None and self.membrane.permeability is not None:
             raise ValueError(f"membrane.gamma = {self.membrane.gamma:g} and membrane.permeability = "
                              f"{self.membrane.permeability:g}: give one of the two")

@@ -52,6 +52,15 @@ def _static(**kw):
     return field(metadata=dict(static=True), **kw)
 
 
+def force_density(fluid: Fluid, system: ImmersedSystem, X, t):
+    """fⁿ = Λ Fⁿ + k_BT ∇_X·Λ of (3.34) on the grid, shape (3, N, N, N) (the drift only when
+    ``fluid.thermal``); also Fⁿ = −∇Ẽ(Xⁿ) and the stencil."""
+    stencil = make_stencil(X, fluid.grid, fluid.kernel_width)
+    F = system.forces(X, t)
+    f = spread(stencil, F, fluid.grid, fluid.kT if fluid.thermal else None)
+    return f, F, stencil
+
+
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class ExplicitStepper:
@@ -78,12 +87,8 @@ class ExplicitStepper:
         return State(u_hat, jnp.asarray(X, dtype=jnp.float64).reshape(-1, 3), jnp.asarray(0, dtype=jnp.int64))
 
     def force_density(self, X, t):
-        """fⁿ = Λ Fⁿ + k_BT ∇_X·Λ of (3.34) on the grid, shape (3, N, N, N); also Fⁿ and the stencil."""
-        fluid = self.fluid
-        stencil = make_stencil(X, fluid.grid, fluid.kernel_width)
-        F = self.system.forces(X, t)
-        f = spread(stencil, F, fluid.grid, fluid.kT if fluid.thermal else None)
-        return f, F, stencil
+        """:func:`force_density` of this step's fluid and system."""
+        return force_density(self.fluid, self.system, X, t)
 
     def step(self, state: State, key) -> State:
         """One SIBM step (3.55)–(3.62) with the key of this step."""
@@ -99,15 +104,22 @@ class ExplicitStepper:
         return State(u_next, X_next, state.step + 1)
 
 
-SCHEMES = {cls.scheme: cls for cls in (ExplicitStepper,)}
-"""``time.scheme`` → the stepper class; each has ``create(fluid, system, dt)``, ``init`` and ``step``."""
+def schemes() -> dict:
+    """``time.scheme`` → the stepper class; each has ``scheme``, ``create(fluid, system, dt, **options)``,
+    ``init`` and ``step``: the explicit step here and the Monte Carlo reference of :mod:`sibm.mc`
+    (which builds on this module, hence imported here, when asked for)."""
+    from sibm.mc import MonteCarloStepper
+
+    return {cls.scheme: cls for cls in (ExplicitStepper, MonteCarloStepper)}
 
 
-def make_stepper(fluid: Fluid, system: ImmersedSystem, dt: float, scheme: str = "explicit"):
-    """The step of ``scheme`` for this fluid and system at time step ``dt`` (the one place Δt enters)."""
-    if scheme not in SCHEMES:
-        raise ValueError(f"scheme = {scheme!r}: must be one of {tuple(SCHEMES)}")
-    return SCHEMES[scheme].create(fluid, system, dt)
+def make_stepper(fluid: Fluid, system: ImmersedSystem, dt: float, scheme: str = "explicit", **options):
+    """The step of ``scheme`` for this fluid and system at time step ``dt`` (the one place Δt
+    enters), with the scheme's ``options`` (for "mc": step_size, leapfrog_steps, jitter, X)."""
+    known = schemes()
+    if scheme not in known:
+        raise ValueError(f"scheme = {scheme!r}: must be one of {tuple(known)}")
+    return known[scheme].create(fluid, system, dt, **options)
 
 
 def advance(stepper, state: State, key, n_steps: int) -> State:

@@ -224,7 +224,7 @@ class TrajectoryWriter:
     def finish(self, sim, progress, outcome):
         from sibm.grid import in_K, unique_mode_mask
 
-        if outcome.value != "diverged" and progress.n_records:
+        if outcome.value != "diverged" and progress.n_records and sim.accumulate is not None:
             write_modal_temperature(self.folder, progress.modal_sum / progress.n_records,
                                     unique_mode_mask(sim.fluid.grid), in_K(sim.fluid.grid))
         series, _, _ = read_trajectory(self.folder)

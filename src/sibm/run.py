@@ -237,7 +237,7 @@ def run_loop(sim, progress: RunProgress, target_step: int, writers: Sequence, in
     the last block (the error carries the records since); at the end ``finish(sim, progress, outcome)``."""
     out = sim.config.output
     runner = BlockRunner(sim.stepper, sim.key, sim.observe, out.every, sim.status, sim.messages,
-                         accumulate=sim.modal_temperature, record_after=True)
+                         accumulate=sim.accumulate, record_after=True)
     printer = ProgressPrinter(target_step, int(progress.state.step), show_progress)
     outcome = Outcome.DONE
     while int(progress.state.step) < target_step:
@@ -264,5 +264,5 @@ def run_loop(sim, progress: RunProgress, target_step: int, writers: Sequence, in
 
 def _advanced(progress: RunProgress, state: State, records: dict, modal, snapshot_every: int) -> RunProgress:
     n_snapshots = int(np.sum(records["step"] % snapshot_every == 0))
-    return RunProgress(state, progress.n_records + len(records["step"]), progress.n_snapshots + n_snapshots,
-                       progress.modal_sum + modal)
+    modal_sum = progress.modal_sum if modal is None else progress.modal_sum + modal
+    return RunProgress(state, progress.n_records + len(records["step"]), progress.n_snapshots + n_snapshots, modal_sum)

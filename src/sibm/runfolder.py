@@ -136,7 +136,7 @@ def _run(sim: Simulation, folder: Path, progress: RunProgress, text: str, interr
         state = progress.state
         record = jax.tree_util.tree_map(lambda v: np.asarray(v)[None], jax.jit(sim.observe)(sim.stepper, state))
         record["step"] = np.asarray(state.step)[None]
-        modal = np.asarray(jax.jit(sim.modal_temperature)(sim.stepper, state))
+        modal = progress.modal_sum if sim.accumulate is None else np.asarray(jax.jit(sim.accumulate)(sim.stepper, state))
         progress = RunProgress(state, 1, 1, modal)
         for w in writers:
             w.block(sim, record, progress)

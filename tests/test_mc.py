@@ -1,0 +1,319 @@
+"""The Monte Carlo reference sampler (sibm.mc): exactness on Gaussians and on the discrete
+membrane's scale entropy, ⟨σA⟩ = (3/2)(N_v − 1)k_BT with σA/k_BT Gamma distributed (docs/theory.md),
+and the stepper interface (simulate, reproducibility, continuation bit for bit).
+
+Every tolerance is a multiple of the standard error that :func:`sibm.statistics.mean_stderr`
+estimates from the chain itself; each test also asserts that the error is small enough for the
+test to tell the exact value from a plausibly wrong one.
+"""
+
+from statistics import NormalDist
+
+import jax
+import jax.numpy as jnp
+import mpmath
+import numpy as np
+import pytest
+
+from sibm import terms
+from sibm.builder import build
+from sibm.config import parse_config
+from sibm.energy import ImmersedSystem, Term
+from sibm.grid import Grid
+from sibm.integrator import ExplicitStepper, Fluid, simulate
+from sibm.mc import (
+    LEAPFROG_STEPS,
+    STEP_FACTOR,
+    MonteCarloStepper,
+    acceptance_rate,
+    default_step_size,
+    hmc_kernel,
+    hmc_sampler,
+    largest_curvature,
+    sample,
+    tune_step_size,
+)
+from sibm.mesh import total_area
+from sibm.observables import pressure_field
+from sibm.solutes import minimum_image
+from sibm.statistics import mean_stderr
+from sibm.units import BOLTZMANN, DENSITY, TEMPERATURE, VISCOSITY
+
+KT = BOLTZMANN * TEMPERATURE
+Z3 = 3.0  # one comparison at 3 standard errors: false alarm 0.27%
+
+
+def _z_family(m: int) -> float:
+    """z for m comparisons with the family-wise false-alarm rate of one at 3σ (Bonferroni)."""
+    return NormalDist().inv_cdf(1 - (1 - NormalDist().cdf(Z3)) / m)
+
+
+def _chain(energy, X0, key, n, observe, step_size, leapfrog_steps=LEAPFROG_STEPS, tune=False, block=50):
+    """(records of ``observe`` after each of n moves, acceptance fraction, ε): n/block blocks of one
+    compiled :func:`hmc_sampler`, after tuning ε with it (pilot runs that also equilibrate) when
+    ``tune``."""
+    sampler = hmc_sampler(energy, KT, block, leapfrog_steps, observe=observe)
+    X = jnp.asarray(X0, dtype=jnp.float64)
+    if tune:
+        step_size, X = tune_step_size(sampler, X, jax.random.fold_in(key, 1), step_size)
+    records, accepted = [], []
+    for i in range(n // block):
+        X, r, a = sampler(X, jax.random.fold_in(key, 2 + i), step_size)
+        records.append(r)
+        accepted.append(a)
+    return np.concatenate(records), float(np.mean(np.concatenate(accepted))), step_size
+
+
+def _dimers(n_dimers, K, L=125.0, cut_time=jnp.inf):
+    pairs = jnp.asarray(np.arange(2 * n_dimers).reshape(n_dimers, 2))
+    term = Term("springs", terms.springs, {"pairs": pairs, "K": K, "L": L, "cut_time": cut_time})
+    return ImmersedSystem(0, 2 * n_dimers, terms=(term,), mobility=jnp.ones(2 * n_dimers))
+
+
+def _pooled(series):
+    """Mean over columns of per-column means, with its standard error (independent columns)."""
+    estimates = [mean_stderr(series[:, j]) for j in range(series.shape[1])]
+    return np.mean([e.mean for e in estimates]), np.sqrt(np.sum([e.stderr**2 for e in estimates])) / len(estimates)
+
+
+# ---------------------------------------------------------------- exactness on Gaussians
+
+
+@pytest.mark.parametrize("factor, n_dimers", [(STEP_FACTOR, 20), (1.5, 3)])
+def test_dimer_springs_sample_the_boltzmann_gaussian(factor, n_dimers):
+    """Zero-rest-length springs (3.12), ½K|X_k − X_j|²: d = X_k − X_j is Gaussian with
+    ⟨|d|²⟩ = 3k_BT/K and each component of variance k_BT/K (fourth moment 3(k_BT/K)²). At the
+    default step and at three times it (ε√(2K/k_BT) up to 1.8, where the leapfrog without the
+    Metropolis test would inflate the variance by 1/(1 − ε²K/2k_BT) ≥ 1.5): the test is exact
+    at any step size, only the acceptance changes."""
+    K, L = 1e5, 125.0
+    system = _dimers(n_dimers, K, L)
+    X0 = np.repeat(np.random.default_rng(0).uniform(0, L, size=(n_dimers, 3)), 2, axis=0)
+    eps = default_step_size(system, X0, KT) * factor / STEP_FACTOR
+    records, rate, _ = _chain(system.energy, X0, jax.random.key(1), 6000,
+                              lambda X: minimum_image(X[0::2] - X[1::2], L), eps)
+    d = records[500:]  # (n, dimers, 3)
+    var = KT / K
+    for value, exact in ((np.sum(d**2, axis=-1), 3 * var), (d[..., 0] ** 2, var), (d[..., 0] ** 4, 3 * var**2)):
+        mean, stderr = _pooled(value)
+        assert stderr < 0.06 * exact, (stderr, exact)
+        assert abs(mean - exact) < Z3 * stderr, (mean, exact, stderr)
+    assert (0.6 if factor == STEP_FACTOR else 0.05) < rate < 0.99, rate
+
+
+def test_non_finite_energies_are_rejected():
+    """A hard wall (Ẽ = ∞ for x > a) gives the truncated Gaussian; NaN proposals are never taken."""
+    K, a = KT, 0.5  # unit variance per coordinate, wall at half a standard deviation
+
+    def wall(X):
+        return jnp.where(X[0, 0] > a, jnp.inf, 0.5 * K * jnp.sum(X**2))
+
+    records, rate, _ = _chain(wall, jnp.zeros((1, 3)), jax.random.key(2), 20000, lambda X: X[0, 0], 0.15)
+    assert np.all(records <= a)
+    normal = NormalDist()
+    exact = -normal.pdf(a) / normal.cdf(a)  # the mean of 𝒩(0, 1) truncated to x < a
+    est = mean_stderr(records)
+    assert est.stderr < 0.02 and abs(est.mean - exact) < Z3 * est.stderr, (est, exact)
+    assert 0.3 < rate < 0.99, rate
+
+    X0 = jnp.ones((2, 3))
+    nan_away = hmc_kernel(lambda X: jnp.where(jnp.all(X == X0), 0.0, jnp.nan), KT, 0.1, 3)
+    X, _, accepted = jax.jit(lambda X, k: sample(nan_away, X, k, 50))(X0, jax.random.key(3))
+    assert not np.any(np.asarray(accepted)) and np.array_equal(np.asarray(X), np.asarray(X0))
+
+
+def test_default_step_size_is_the_curvature_rule():
+    K = 1e5
+    system = _dimers(4, K)
+    X0 = np.random.default_rng(4).uniform(0, 125, size=(8, 3))
+    assert abs(largest_curvature(system.energy, X0) / (2 * K) - 1) < 1e-9  # λ of d/√2 is 2K
+    assert abs(default_step_size(system, X0, KT) - STEP_FACTOR * np.sqrt(KT / (2 * K))) < 1e-9
+    free = ImmersedSystem(0, 2, mobility=jnp.ones(2))
+    with pytest.raises(ValueError, match="no default step size"):
+        default_step_size(free, np.zeros((2, 3)), KT)
+    with pytest.raises(ValueError, match="leapfrog_steps"):
+        hmc_kernel(system.energy, KT, 1.0, 0)
+
+
+# ---------------------------------------------------------------- the membrane's scale entropy
+
+
+def _membrane(subdivisions, kappa_b=0.0, kappa_s=0.0, radius=35.0):
+    """A closed icosphere membrane from the builder, the paper's literal energy (no scale-entropy
+    correction: with it and no solutes the weight of the scale s is s⁻¹ e^{−σA/k_BT}, which is not
+    normalizable at s → 0, and the sampler shrinks the membrane to a point), σ such that
+    (3/2)(N_v − 1)k_BT/σ is the area of the initial sphere; returns (simulation, σ, N_v)."""
+    n_v = 10 * 4**subdivisions + 2
+    sigma = 1.5 * (n_v - 1) * KT / (4 * np.pi * radius**2)
+    sim = build(parse_config({"grid": {"N": 16, "L": 125.0}, "membrane": {
+        "enabled": True, "subdivisions": subdivisions, "radius": radius, "scale_entropy_correction": False,
+        "sigma": sigma, "kappa_b": kappa_b, "kappa_s": kappa_s}}))
+    assert sim.system.n_membrane == n_v and sim.system.n_solutes == 0
+    assert {t.name for t in sim.system.terms} <= {"tension", "bending", "shear"}
+    return sim, sigma, n_v
+
+
+def _check_gamma(x, n_v):
+    """σA/k_BT ~ Gamma(k, 1), k = (3/2)(N_v − 1): the mean, the variance (= k) and the
+    distribution function at seven points k + z√k, z = −1.5 … 1.5 (each an indicator mean with
+    its own standard error)."""
+    shape = 1.5 * (n_v - 1)
+    est = mean_stderr(x)
+    assert Z3 * est.stderr < 1.5, est  # tells N_v − 1 from N_v (a difference of 1.5) apart
+    assert abs(est.mean - shape) < Z3 * est.stderr, (est, shape)
+    var = mean_stderr((x - shape) ** 2)
+    assert var.stderr < 0.1 * shape, var
+    assert abs(var.mean - shape) < Z3 * var.stderr, (var, shape)
+    zs = np.linspace(-1.5, 1.5, 7)
+    z_max = _z_family(len(zs))
+    for z in zs:
+        q = shape + z * np.sqrt(shape)
+        p = float(mpmath.gammainc(shape, 0, q, regularized=True))
+        cdf = mean_stderr((x < q).astype(float))
+        assert abs(cdf.mean - p) < z_max * cdf.stderr, (q, cdf, p)
+
+
+@pytest.mark.parametrize("kappa_b, kappa_s, n_moves", [(0.0, 0.0, 6000), (5e6, 1e5, 8000)],
+                         ids=["tension", "tension+bending+shear"])
+def test_membrane_area_is_gamma_distributed(kappa_b, kappa_s, n_moves):
+    """42 vertices, tension (2.5) alone and with bending (2.4) κ_b ≈ 2k_BT and shear (2.9)
+    κ_s A₀ ≈ 7k_BT per triangle (both scale invariant): ⟨σA⟩ = (3/2)(N_v − 1)k_BT = 61.5 k_BT,
+    σA/k_BT ~ Gamma(61.5, 1). ε from the curvature rule, then tuned to the target acceptance
+    (with tension alone the folded triangles of equilibrium are ~8× stiffer than the sphere)."""
+    sim, sigma, n_v = _membrane(1, kappa_b, kappa_s)
+    energy, mesh = sim.system.energy, sim.system.mesh
+    eps0 = default_step_size(sim.system, sim.X0, KT)
+    x, rate, eps = _chain(energy, sim.X0, jax.random.key(5), n_moves,
+                          lambda X: sigma * total_area(X, mesh) / KT, eps0, tune=True)
+    _check_gamma(x[n_moves // 10:], n_v)
+    assert 0.6 < rate < 0.95, (rate, eps / eps0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kappa_b, kappa_s, leapfrog_steps, n_moves", [(0.0, 0.0, LEAPFROG_STEPS, 20000),
+                                                                      (5e6, 1e6, 60, 8000)],
+                         ids=["tension", "tension+bending+shear"])
+def test_membrane_area_is_gamma_distributed_162_vertices(kappa_b, kappa_s, leapfrog_steps, n_moves):
+    """The same at 162 vertices: ⟨σA⟩ = 241.5 k_BT. The shear modulus is 10× the 42-vertex one
+    (κ_s A₀ ≈ 19 k_BT per triangle): at 1e5 the finer mesh crumples, edges fold to dihedral angles
+    near ±π, where the bending energy (2.4) jumps (θ from arctan2), and the chain sticks
+    (τ_int ≈ 1300 moves). The area mode is slower on the finer mesh: L = 60."""
+    sim, sigma, n_v = _membrane(2, kappa_b, kappa_s)
+    energy, mesh = sim.system.energy, sim.system.mesh
+    x, rate, _ = _chain(energy, sim.X0, jax.random.key(6), n_moves, lambda X: sigma * total_area(X, mesh) / KT,
+                        default_step_size(sim.system, sim.X0, KT), leapfrog_steps, tune=True)
+    _check_gamma(x[n_moves // 10:], n_v)
+    assert 0.6 < rate < 0.95, rate
+
+
+# ---------------------------------------------------------------- the stepper
+
+
+@pytest.fixture(scope="module")
+def membrane_stepper():
+    sim, _, _ = _membrane(1, 5e6, 1e5)
+    return sim, MonteCarloStepper.create(sim.fluid, sim.system, sim.config.time.dt, X=sim.X0)
+
+
+def test_stepper_runs_through_simulate_reproducibly_and_continues_bit_for_bit(membrane_stepper):
+    """simulate() with the builder's observers (pressure jump included): the same key gives the
+    same run, two halves give the whole bit for bit, and :func:`acceptance_rate` takes the same
+    steps as advance() (the keys fold_in(key, step))."""
+    sim, stepper = membrane_stepper
+    assert stepper.scheme == "mc" and stepper.leapfrog_steps == LEAPFROG_STEPS
+    state = stepper.init(sim.X0, jnp.ones((3,) + sim.fluid.grid.spectral_shape, dtype=jnp.complex128))
+    assert not np.any(np.asarray(state.u_hat))  # the fluid is not sampled
+    key = sim.key
+    whole, records, _ = simulate(stepper, state, key, 6, 4, sim.observe)
+    again, records_again, _ = simulate(stepper, state, key, 6, 4, sim.observe)
+    half, first, _ = simulate(stepper, state, key, 3, 4, sim.observe)
+    end, second, _ = simulate(stepper, half, key, 3, 4, sim.observe)
+    counted, rate = acceptance_rate(stepper, state, key, 24)
+    for a, b in ((whole, again), (whole, end), (whole, counted)):
+        assert all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(a, b))
+    for name, series in records.items():
+        assert np.array_equal(np.asarray(series), np.asarray(records_again[name])), name
+        assert np.array_equal(np.asarray(series), np.concatenate([first[name], second[name]])), name
+    assert int(whole.step) == 24
+    assert np.array_equal(np.asarray(records["time"]), np.arange(0, 24, 4) * sim.config.time.dt)
+    assert 0.5 < float(rate) < 1.0, float(rate)
+    assert not np.array_equal(np.asarray(whole.X), np.asarray(state.X))  # it moved
+    assert np.all(np.isfinite(np.asarray(records["pressure_jump"])))
+    assert not np.any(np.asarray(records["temperature"]))
+
+
+def test_force_density_and_pressure_are_the_explicit_steppers(membrane_stepper):
+    sim, stepper = membrane_stepper
+    X = jnp.asarray(sim.X0) + jax.random.normal(jax.random.key(7), sim.X0.shape)
+    explicit = ExplicitStepper.create(sim.fluid, sim.system, sim.config.time.dt)
+    for a, b in zip(stepper.force_density(X, 3.0)[:2], explicit.force_density(X, 3.0)[:2]):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    state = stepper.init(X)
+    np.testing.assert_array_equal(np.asarray(pressure_field(stepper, state)), np.asarray(pressure_field(explicit, state)))
+
+
+def test_stepper_samples_the_energy_at_the_time_of_its_step():
+    """Springs cut at t = 5Δt (§4.4): from step 5 on the energy is zero, the leapfrog conserves
+    H exactly and every move is accepted; before, the stiff springs reject the large step."""
+    grid = Grid(16, 125.0)
+    fluid = Fluid(grid, DENSITY, VISCOSITY, KT, grid.h)
+    system = _dimers(10, 1e5, cut_time=5.0)
+    X0 = np.repeat(np.random.default_rng(8).uniform(0, 125, size=(10, 3)), 2, axis=0)
+    stepper = MonteCarloStepper.create(fluid, system, 1.0, step_size=4 * np.sqrt(KT / 2e5), leapfrog_steps=3)
+    before, rate_before = acceptance_rate(stepper, stepper.init(X0), jax.random.key(9), 5)
+    _, rate_after = acceptance_rate(stepper, before, jax.random.key(9), 20)
+    assert float(rate_after) == 1.0 and float(rate_before) < 0.5
+
+
+def test_create_checks_its_settings(membrane_stepper):
+    sim, stepper = membrane_stepper
+    with pytest.raises(ValueError, match="give step_size"):
+        MonteCarloStepper.create(sim.fluid, sim.system, 1.0)
+    with pytest.raises(ValueError, match="thermal"):
+        MonteCarloStepper.create(Fluid(sim.fluid.grid, 1.0, 1.0, KT, 1.0, thermal=False), sim.system, 1.0, step_size=1.0)
+    with pytest.raises(ValueError, match="step_size"):
+        MonteCarloStepper.create(sim.fluid, sim.system, 1.0, step_size=-1.0)
+    with pytest.raises(ValueError, match="jitter"):
+        MonteCarloStepper.create(sim.fluid, sim.system, 1.0, step_size=1.0, jitter=1.0)
+    assert stepper.step_size == default_step_size(sim.system, sim.X0, KT)
+    leaves = jax.tree_util.tree_leaves(stepper)
+    assert any(leaf is sim.system.mobility for leaf in leaves)  # the system is traced, not baked in
+
+
+def test_sibm_run_with_the_mc_scheme_gives_the_exact_mean_area(tmp_path):
+    """`sibm run` with time.scheme = "mc" writes the usual run folder; its summary.json gives the
+    exact ⟨σA⟩ = (3/2)(N_v − 1) k_BT = 61.5 k_BT of the literal 42-vertex model (no fluid series)."""
+    import json
+
+    from sibm.cli import main
+
+    n_v, radius = 42, 35.0
+    sigma = 1.5 * (n_v - 1) * KT / (4 * np.pi * radius**2)
+    config = tmp_path / "mc.toml"
+    config.write_text(f"""seed = 4
+[grid]
+N = 16
+L = 125.0
+[time]
+scheme = "mc"
+steps = 8000
+[membrane]
+enabled = true
+subdivisions = 1
+radius = {radius}
+sigma = {sigma!r}
+kappa_b = 5e6
+kappa_s = 1e5
+scale_entropy_correction = false
+[output]
+every = 4
+snapshot_every = 4000
+checkpoint_every = 4000
+equilibration = 800.0
+""")
+    out = tmp_path / "run"
+    assert main(["run", str(config), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert "temperature" not in summary  # no fluid is sampled
+    mean, se = summary["energy_tension"]["mean"] / KT, summary["energy_tension"]["stderr"] / KT
+    assert Z3 * se < 1.5 and abs(mean - 1.5 * (n_v - 1)) < Z3 * se, (mean, se)
