@@ -112,9 +112,9 @@ def test_end_to_end_run_plot_check_and_summary(tmp_path, capsys):
     assert main(["check", str(TINY)]) == 0
     assert main(["check", str(TINY), "--probe-steps", "-1"]) == 2
     assert main(["theory", "--particles", "100"]) == 0
-    assert '"radius_nm": 99.999' in capsys.readouterr().out
-    assert main(["theory", "--particles", "100", "--vertices", "642"]) == 0
-    assert '"radius_with_membrane_dof_nm": 272.21' in capsys.readouterr().out
+    assert "radius: 99.999" in capsys.readouterr().out
+    assert main(["theory", "--particles", "100", "--vertices", "642", "--json"]) == 0
+    assert '"radius_literal_model": 272.21' in capsys.readouterr().out
     assert main(["run", str(TINY), "--out", str(out)]) == 2  # refuses to overwrite a run
 
 

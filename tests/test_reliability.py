@@ -145,6 +145,10 @@ def test_out_must_be_a_new_or_empty_folder(tmp_path, capsys):
     (["theory", "--particles", "100", "--sigma", "0"], "--sigma 0.0"),
     (["theory", "--particles", "100", "--T", "inf"], "--T inf"),
     (["theory", "--particles", "100", "--vertices", "2"], "--vertices 2"),
+    (["theory", "--particles", "101", "--dimers", "--spring-k", "1e4"], "--particles 101"),
+    (["theory", "--particles", "100", "--dimers"], "needs --spring-k"),
+    (["theory", "--particles", "100", "--spring-k", "1e4"], "needs --dimers"),
+    (["theory", "--particles", "100", "--dimers", "--spring-k", "-1"], "--spring-k -1.0"),
     (["bench", "--sizes", "7"], "--sizes 7"),
     (["resume", "/nonexistent/run"], "not a run folder"),
     (["resume", str(TINY.parent), "--steps", "0"], "not a run folder"),
@@ -156,8 +160,8 @@ def test_bad_command_lines_exit_2_with_one_line(argv, message, capsys):
 
 
 def test_theory_json_is_valid(capsys):
-    assert main(["theory", "--particles", "100"]) == 0
-    assert json.loads(capsys.readouterr().out)["radius_nm"] == pytest.approx(100.0, rel=1e-4)
+    assert main(["theory", "--particles", "100", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["radius"] == pytest.approx(100.0, rel=1e-4)
 
 
 def test_an_internal_error_exits_70_with_one_line_and_a_log(tmp_path, monkeypatch, capsys):

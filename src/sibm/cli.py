@@ -175,15 +175,35 @@ def _theory(args):
     _positive("--sigma", args.sigma)
     _positive("--T", args.T)
     kT = units.BOLTZMANN * args.T
-    R = theory.equilibrium_radius(args.particles, kT, args.sigma)
-    V = 4 * np.pi / 3 * R**3
-    result = {"particles": args.particles, "T": args.T, "sigma": args.sigma,
-              "radius_nm": float(R), "volume_nm3": float(V),
-              "pressure_amu_per_nm_ns2": float(theory.equilibrium_pressure(args.particles, kT, args.sigma))}
+    n = args.particles
+    result = {"particles": n, "T": args.T, "sigma": args.sigma}
+    if args.dimers:
+        if n % 2:
+            raise ConfigError(f"--particles {n}: --dimers needs an even number (N/2 dimers)")
+        if args.spring_k is None:
+            raise ConfigError("--dimers: needs --spring-k K (amu ns⁻²)")
+        _positive("--spring-k", args.spring_k)
+        R = theory.dimer_equilibrium_radius(n // 2, args.spring_k, kT, args.sigma)
+        length = theory.equilibrium_radius(n, kT, args.sigma) + theory.equilibrium_radius(n // 2, kT, args.sigma)
+        result.update(dimers=n // 2, spring_k=args.spring_k, wall="hard",
+                      pressure=theory.dimer_pressure(n // 2, R, args.spring_k, kT),
+                      fig8_axis=theory.dimer_stiffness_axis(args.spring_k, kT, length), fig8_length=float(length))
+    else:
+        if args.spring_k is not None:
+            raise ConfigError(f"--spring-k {args.spring_k}: needs --dimers")
+        R = float(theory.equilibrium_radius(n, kT, args.sigma))
+        result["pressure"] = float(theory.equilibrium_pressure(n, kT, args.sigma))
+    result.update(radius=float(R), volume=float(4 * np.pi / 3 * R**3))
     if args.vertices is not None:
         result["vertices"] = args.vertices
-        result["radius_with_membrane_dof_nm"] = float(theory.discrete_equilibrium_radius(args.particles, args.vertices, kT, args.sigma))
-    print(json.dumps(result, indent=2))
+        result["radius_literal_model"] = float(theory.discrete_equilibrium_radius(n, args.vertices, kT, args.sigma))
+    if args.json:
+        print(json.dumps(result))
+    else:
+        units_of = {"radius": "nm", "volume": "nm³", "pressure": "amu nm⁻¹ ns⁻²", "radius_literal_model": "nm",
+                    "fig8_length": "nm", "sigma": "amu ns⁻²", "T": "K", "spring_k": "amu ns⁻²"}
+        for key, value in result.items():
+            print(f"{key}: {value:.8g} {units_of.get(key, '')}".rstrip() if isinstance(value, float) else f"{key}: {value}")
     return EXIT_OK
 
 
@@ -241,13 +261,17 @@ def parser():
     q = sub.add_parser("plot", help="make the figure for a run folder")
     q.add_argument("dir")
     q.set_defaults(func=_plot)
-    q = sub.add_parser("theory", help="theoretical equilibrium radius, volume and pressure (4.19)-(4.20)")
+    q = sub.add_parser("theory", help="theoretical equilibrium radius, volume and pressure (4.19)-(4.20), and of dimers")
     q.add_argument("--particles", type=int, required=True, help="number of solutes N_p")
     q.add_argument("--sigma", type=float, default=units.SURFACE_TENSION, help="surface tension, amu ns^-2 (Table 2)")
     q.add_argument("--T", type=float, default=units.TEMPERATURE, help="temperature, K (Table 2)")
-    q.add_argument("--vertices", type=int, help="membrane vertices N_v: also the radius of the literal model "
-                   "(membrane.scale_entropy_correction = false), whose N_v − 1 degrees of freedom of scale push "
-                   "like particles (docs/theory.md); radius_nm is (4.19), the equilibrium of the corrected model")
+    q.add_argument("--vertices", type=int, help="membrane vertices N_v: also radius_literal_model, the radius of "
+                   "the literal model (membrane.scale_entropy_correction = false), whose N_v − 1 degrees of freedom of "
+                   "scale push like particles (docs/theory.md); radius is (4.19), the equilibrium of the corrected model")
+    q.add_argument("--dimers", action="store_true", help="N/2 dimers of zero-rest-length springs (3.12), hard wall "
+                   "(docs/theory.md); needs --spring-k")
+    q.add_argument("--spring-k", type=float, help="dimer spring stiffness K, amu ns^-2")
+    q.add_argument("--json", action="store_true", help="print one JSON object (keys include radius in nm, volume in nm³)")
     q.set_defaults(func=_theory)
     q = sub.add_parser("parameters", help="print docs/parameters.md: every config key, its meaning and default")
     q.set_defaults(func=_parameters)

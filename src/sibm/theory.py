@@ -87,3 +87,56 @@ def excess_area_estimate(n_vertices, radius, kT, kappa_b, sigma):
     warning, not an exact result (docs/theory.md)."""
     l = np.arange(2, int(np.sqrt(n_vertices)) + 1)
     return float(np.sum(2 * l * kT / (kappa_b * l**2 + sigma * radius**2)) / (8 * np.pi))
+
+
+def ball_overlap_volume(r, R):
+    """Volume of the intersection of two balls of radius R whose centres are r apart (a lens):
+    (π/12)(4R + r)(2R − r)² for r < 2R, else 0. Its integral over all r ∈ ℝ³ is V² = (4πR³/3)²."""
+    r = np.asarray(r, dtype=float)
+    return np.where(r < 2 * R, np.pi / 12 * (4 * R + r) * np.clip(2 * R - r, 0, None) ** 2, 0.0)
+
+
+def _dimer_quadrature(R, K, kT, nodes: int = 400):
+    """Gauss–Legendre nodes and weights on [0, r_max] for the integrals over the bond length r,
+    r_max = min(2R, 40 s) with s = (k_BT/K)^½ the bond's thermal length."""
+    r_max = 2 * R if K <= 0 else min(2 * R, 40 * np.sqrt(kT / K))
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    return 0.5 * r_max * (x + 1), 0.5 * r_max * w
+
+
+def dimer_partition_function(R, K, kT):
+    """z(R) = ∫∫_{ball²} exp(−K|x₁ − x₂|²/2k_BT) dx₁ dx₂ for one dimer of zero-rest-length spring K
+    (3.12) with both particles confined to a ball of radius R by a hard wall: in the bond vector r,
+    z = ∫₀^{2R} 4πr² e^{−Kr²/2k_BT} V_∩(r) dr, V_∩ = :func:`ball_overlap_volume`. K → 0: z → V²;
+    K → ∞: z → V (2πk_BT/K)^{3/2} (docs/theory.md)."""
+    r, w = _dimer_quadrature(R, K, kT)
+    return float(np.sum(w * 4 * np.pi * r**2 * np.exp(-K * r**2 / (2 * kT)) * ball_overlap_volume(r, R)))
+
+
+def dimer_pressure(n_dimers, R, K, kT):
+    """p = k_BT N_d ∂ln z/∂V of N_d independent dimers in the ball (:func:`dimer_partition_function`),
+    with ∂V_∩/∂R = 2πR(2R − r) under the integral and dV/dR = 4πR². K → 0: 2N_d k_BT/V (the N_p
+    monomers' van 't Hoff pressure); K → ∞: N_d k_BT/V."""
+    r, w = _dimer_quadrature(R, K, kT)
+    weight = w * 4 * np.pi * r**2 * np.exp(-K * r**2 / (2 * kT))
+    z = np.sum(weight * ball_overlap_volume(r, R))
+    dz_dR = np.sum(weight * 2 * np.pi * R * np.clip(2 * R - r, 0, None))
+    return float(kT * n_dimers * dz_dR / (z * 4 * np.pi * R**2))
+
+
+def dimer_equilibrium_radius(n_dimers, K, kT, sigma, tolerance: float = 1e-12):
+    """R with 2σ/R = :func:`dimer_pressure` (the tension's pressure (4.17) against the dimers'
+    osmotic pressure, hard wall): between (4.19) with N_d (K → ∞) and with 2N_d (K → 0) particles,
+    by bisection in ln R."""
+    lo, hi = 0.99 * equilibrium_radius(n_dimers, kT, sigma), 1.01 * equilibrium_radius(2 * n_dimers, kT, sigma)
+    balance = lambda R: dimer_pressure(n_dimers, R, K, kT) - 2 * sigma / R  # noqa: E731  decreasing past the root
+    while np.log(hi / lo) > tolerance:
+        mid = np.sqrt(lo * hi)
+        lo, hi = (mid, hi) if balance(mid) > 0 else (lo, mid)
+    return float(np.sqrt(lo * hi))
+
+
+def dimer_stiffness_axis(K, kT, length):
+    """Fig. 8's abscissa log₁₀(½Kℓ²/(3/2 k_BT)): the spring energy at extension ℓ over the mean
+    thermal energy of a bond (ℓ is not defined in the paper; docs/theory.md states the choice)."""
+    return float(np.log10(0.5 * K * length**2 / (1.5 * kT)))

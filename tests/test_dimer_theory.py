@@ -1,0 +1,70 @@
+"""The dimer theory of Fig. 8 (docs/theory.md): one zero-rest-length dimer (3.12) in a hard ball,
+z(R) = ∫ 4πr² e^{−Kr²/2k_BT} V_∩(r) dr, p = k_BT N_d ∂ln z/∂V, and 2σ/R = p."""
+
+import numpy as np
+import pytest
+
+from sibm import theory
+from sibm.units import BOLTZMANN, SURFACE_TENSION, TEMPERATURE
+
+KT = BOLTZMANN * TEMPERATURE
+
+
+def test_overlap_volume_integrates_to_v_squared():
+    R = 3.0
+    r = np.linspace(0, 2 * R, 200_001)
+    V = 4 * np.pi * R**3 / 3
+    assert np.trapezoid(4 * np.pi * r**2 * theory.ball_overlap_volume(r, R), r) == pytest.approx(V**2, rel=1e-9)
+    assert theory.ball_overlap_volume(0.0, R) == pytest.approx(V, rel=1e-15) and theory.ball_overlap_volume(2 * R, R) == 0.0
+
+
+@pytest.mark.parametrize("n_p", [50, 100, 300])
+def test_limits_are_4_19_with_n_p_and_with_n_p_over_2(n_p):
+    soft, stiff = 1e-12, 1e16  # bond length (3k_BT/K)^½ ≫ R and ≪ 1e-4 nm
+    R_soft = theory.dimer_equilibrium_radius(n_p // 2, soft, KT, SURFACE_TENSION)
+    R_stiff = theory.dimer_equilibrium_radius(n_p // 2, stiff, KT, SURFACE_TENSION)
+    assert R_soft == pytest.approx(float(theory.equilibrium_radius(n_p, KT, SURFACE_TENSION)), rel=1e-6)
+    assert R_stiff == pytest.approx(float(theory.equilibrium_radius(n_p // 2, KT, SURFACE_TENSION)), rel=1e-6)
+    # and the partition function's limits: V² and V (2πk_BT/K)^{3/2}
+    R = 80.0
+    V = 4 * np.pi * R**3 / 3
+    assert theory.dimer_partition_function(R, soft, KT) == pytest.approx(V**2, rel=1e-6)
+    assert theory.dimer_partition_function(R, stiff, KT) == pytest.approx(V * (2 * np.pi * KT / stiff) ** 1.5, rel=1e-6)
+
+
+@pytest.mark.parametrize("K", [1e2, 1e3, 1e4, 1e5])
+def test_pressure_is_the_volume_derivative_of_ln_z(K):
+    R, n_d, h = 90.0, 50, 1e-4
+    volume = lambda R: 4 * np.pi * R**3 / 3  # noqa: E731
+    fd = KT * n_d * (np.log(theory.dimer_partition_function(R + h, K, KT)) - np.log(theory.dimer_partition_function(R - h, K, KT)))
+    fd /= volume(R + h) - volume(R - h)
+    assert theory.dimer_pressure(n_d, R, K, KT) == pytest.approx(fd, rel=1e-7)
+
+
+def test_radius_is_monotone_between_the_plateaus():
+    Ks = np.logspace(0, 7, 15)
+    R = np.array([theory.dimer_equilibrium_radius(50, K, KT, SURFACE_TENSION) for K in Ks])
+    assert np.all(np.diff(R) < 0) and R[0] < 100.0 and R[-1] > 70.7107
+    for K, r in zip(Ks, R):  # each is a balance
+        assert theory.dimer_pressure(50, r, K, KT) == pytest.approx(2 * SURFACE_TENSION / r, rel=1e-9)
+
+
+def test_monte_carlo_ratio_of_partition_functions():
+    """Exact sampling of one dimer in a ball of radius R′ (x₁ uniform, x₂ = x₁ + Gaussian bond,
+    kept if inside): the fraction with both particles inside R < R′ is z(R)/z(R′), so
+    −k_BT ln(that)/(V′ − V) is the ⟨ln z⟩-derived pressure per dimer across [R, R′]."""
+    K, R1, R2, n = 1e4, 90.0, 95.0, 400_000
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=(n, 3))
+    x1 = u / np.linalg.norm(u, axis=1, keepdims=True) * R2 * rng.uniform(size=(n, 1)) ** (1 / 3)
+    x2 = x1 + rng.normal(scale=np.sqrt(KT / K), size=(n, 3))
+    kept = np.linalg.norm(x2, axis=1) < R2
+    inside = (np.linalg.norm(x1[kept], axis=1) < R1) & (np.linalg.norm(x2[kept], axis=1) < R1)
+    P = inside.mean()
+    se_lnP = np.sqrt((1 - P) / (P * inside.size))  # binomial
+    exact = np.log(theory.dimer_partition_function(R1, K, KT) / theory.dimer_partition_function(R2, K, KT))
+    assert abs(np.log(P) - exact) < 3 * se_lnP, (np.log(P), exact, se_lnP)
+    # the pressure across the interval agrees with the theory's at its middle to the interval's curvature
+    dV = 4 * np.pi / 3 * (R2**3 - R1**3)
+    p_mc, p_mid = -KT * np.log(P) / dV, theory.dimer_pressure(1, 0.5 * (R1 + R2), K, KT)
+    assert abs(p_mc - p_mid) < 3 * KT * se_lnP / dV + 0.01 * p_mid
