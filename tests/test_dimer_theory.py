@@ -64,7 +64,8 @@ def test_monte_carlo_ratio_of_partition_functions():
     se_lnP = np.sqrt((1 - P) / (P * inside.size))  # binomial
     exact = np.log(theory.dimer_partition_function(R1, K, KT) / theory.dimer_partition_function(R2, K, KT))
     assert abs(np.log(P) - exact) < 3 * se_lnP, (np.log(P), exact, se_lnP)
-    # the pressure across the interval agrees with the theory's at its middle to the interval's curvature
+    # the pressure across the interval agrees with the theory's at its middle, to 3 SE plus the
+    # interval's own midpoint error (the exact interval average against the midpoint value, 5e-5)
     dV = 4 * np.pi / 3 * (R2**3 - R1**3)
-    p_mc, p_mid = -KT * np.log(P) / dV, theory.dimer_pressure(1, 0.5 * (R1 + R2), K, KT)
-    assert abs(p_mc - p_mid) < 3 * KT * se_lnP / dV + 0.01 * p_mid
+    p_mc, p_mid, p_interval = -KT * np.log(P) / dV, theory.dimer_pressure(1, 0.5 * (R1 + R2), K, KT), -KT * exact / dV
+    assert abs(p_mc - p_mid) < 3 * KT * se_lnP / dV + abs(p_interval - p_mid)

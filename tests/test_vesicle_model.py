@@ -44,29 +44,34 @@ def test_gamma_and_permeability_together_are_refused():
 
 
 def test_volume_relaxation_time_matches_the_linearized_swelling():
-    """dV/dt = 4πR²P(N k_BT/V − 2σ/R) started 1% off the balance relaxes as exp(−t/τ_V)."""
+    """dV/dt = 4πR²P(N k_BT/V − 2σ/R) started 0.1% off the balance relaxes as exp(−t/τ_V); the
+    nonlinear correction is ≈ 0.32 × the initial deviation (3.2e-3 at 1%, 3.2e-4 at 0.1%), so 1e-3."""
     n, sigma, P = 100, SURFACE_TENSION, 3e-5
     R_eq = float(theory.equilibrium_radius(n, KT, sigma))
     V_eq = 4 * np.pi / 3 * R_eq**3
     tau = float(theory.volume_relaxation_time(R_eq, sigma, P))
-    V, dt, t_end = 1.01 * V_eq, tau / 2000, tau
+    V, dt, t_end = 1.001 * V_eq, tau / 2000, tau
     for _ in range(int(t_end / dt)):  # fourth-order Runge–Kutta
         def rate(v):
             R = (v / (4 * np.pi / 3)) ** (1 / 3)
             return 4 * np.pi * R**2 * P * (n * KT / v - 2 * sigma / R)
         k1 = rate(V); k2 = rate(V + dt * k1 / 2); k3 = rate(V + dt * k2 / 2); k4 = rate(V + dt * k3)  # noqa: E702
         V += dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6
-    assert (V - V_eq) / (0.01 * V_eq) == pytest.approx(np.exp(-1.0), rel=0.01)  # 1% deviation: linear to ~1%
+    assert (V - V_eq) / (0.001 * V_eq) == pytest.approx(np.exp(-1.0), rel=1e-3)
 
 
-def test_excess_area_estimate_values():
-    """The crumpling estimate of docs/theory.md at 642 vertices, R = 100 nm, Table 2's σ:
-    ≈ 1.5 for Table 2's κ_b (0.02 k_BT), 0.1 at 1.5 k_BT, 0.01 at 20 k_BT; falls as 1/κ_b."""
-    values = [theory.excess_area_estimate(642, 100.0, KT, kb, SURFACE_TENSION) for kb in (BENDING_MODULUS, 1.5 * KT, 20 * KT)]
-    np.testing.assert_allclose(values, [1.46, 0.111, 0.0108], rtol=0.01)
-    # without tension: (k_BT/4πκ_b) Σ_{l=2}^{25} 1/l (l_max = ⌊√642⌋ = 25)
-    expected = KT / (4 * np.pi * 200 * KT) * np.sum(1.0 / np.arange(2, 26))
-    assert theory.excess_area_estimate(642, 100.0, KT, 200 * KT, 0.0) == pytest.approx(expected, rel=1e-12)
+def test_excess_area_estimate_limits():
+    """ΔA/A ≈ (1/8π) Σ_{l=2}^{l_max} 2l k_BT/(κ_b l² + σR²), l_max = ⌊√N_v⌋ = 25 at 642 vertices:
+    without tension (k_BT/4πκ_b) Σ 1/l, without bending (k_BT/4πσR²) Σ l; with both it lies below each."""
+    l = np.arange(2, 26)
+    bending_only = theory.excess_area_estimate(642, 100.0, KT, 20 * KT, 0.0)
+    tension_only = theory.excess_area_estimate(642, 100.0, KT, 0.0, SURFACE_TENSION)
+    assert bending_only == pytest.approx(np.sum(1.0 / l) / (4 * np.pi * 20), rel=1e-12)
+    assert tension_only == pytest.approx(KT * np.sum(l) / (4 * np.pi * SURFACE_TENSION * 100.0**2), rel=1e-12)
+    both = theory.excess_area_estimate(642, 100.0, KT, 20 * KT, SURFACE_TENSION)
+    assert both < min(bending_only, tension_only)
+    # Table 2's κ_b crumples the membrane (the warning threshold is 0.1), 20 k_BT does not
+    assert theory.excess_area_estimate(642, 100.0, KT, BENDING_MODULUS, SURFACE_TENSION) > 1.0 > 0.1 > both
 
 
 def test_weakest_crossing_is_the_sum_over_vertices_at_the_largest_triangle():

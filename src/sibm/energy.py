@@ -70,10 +70,6 @@ class ImmersedSystem:
         if len(set(names)) != len(names):
             raise ValueError(f"energy term names must be unique, got {names}")
 
-    @property
-    def n_points(self) -> int:
-        return self.n_membrane + self.n_solutes
-
     def split(self, X) -> Points:
         return Points(X[: self.n_membrane], X[self.n_membrane:])
 
