@@ -31,8 +31,9 @@ from sibm.units import BOLTZMANN, DENSITY, TEMPERATURE, VISCOSITY
 KT = BOLTZMANN * TEMPERATURE
 
 
-def mean_area(kappa_b=0.0, kappa_s=0.0, dt=1.0, steps=20_000, seed=0, radius=35.0, gamma=1e6):
-    """(estimate of ⟨σA⟩/k_BT, the exact (3/2)(N_v − 1))."""
+def mean_area(kappa_b=0.0, kappa_s=0.0, dt=1.0, steps=20_000, seed=0, radius=35.0, gamma=1e6, scheme="explicit",
+              **options):
+    """(estimate of ⟨σA⟩/k_BT, the exact (3/2)(N_v − 1)); ``options`` go to the scheme."""
     grid = Grid(16, 125.0)
     V, mesh = icosphere(1)
     n = len(V)
@@ -45,7 +46,7 @@ def mean_area(kappa_b=0.0, kappa_s=0.0, dt=1.0, steps=20_000, seed=0, radius=35.
     # a term with a zero modulus adds nothing to the energy or the forces: left out (as sibm.terms does)
     energy = tuple(term for term, modulus in zip(energy, (kappa_b, sigma, kappa_s)) if modulus != 0)
     system = ImmersedSystem(n, 0, terms=energy, mobility=jnp.full(n, 1 / gamma), mesh=mesh)
-    stepper = make_stepper(Fluid(grid, DENSITY, VISCOSITY, KT, grid.h), system, dt)
+    stepper = make_stepper(Fluid(grid, DENSITY, VISCOSITY, KT, grid.h), system, dt, scheme, **options)
     _, areas, _ = simulate(stepper, stepper.init(jnp.asarray(X)), jax.random.key(seed), steps // 10, 10,
                            lambda st, s: total_area(s.X, mesh))
     areas = np.asarray(areas)
@@ -61,9 +62,11 @@ def main(argv=None):
     parser.add_argument("--dt", type=float, default=1.0, help="time step, ns (default 1)")
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scheme", choices=("explicit", "implicit"), default="explicit",
+                        help="time.scheme (default explicit; docs/implicit.md)")
     args = parser.parse_args(argv)
     start = time.perf_counter()
-    est, exact = mean_area(args.kappa_b, args.kappa_s, args.dt, args.steps, args.seed)
+    est, exact = mean_area(args.kappa_b, args.kappa_s, args.dt, args.steps, args.seed, scheme=args.scheme)
     print(f"<sigma A>/kT = {est.mean:.2f} ± {est.stderr:.2f} (tau_int = {est.tau_int:.1f} records) against the exact "
           f"{exact:.1f} ({(est.mean - exact) / est.stderr:+.1f} standard errors); {time.perf_counter() - start:.0f} s")
 

@@ -31,7 +31,7 @@ from sibm.observables import (
 )
 from sibm.run import (
     ball_escape_guard,
-    cell_overflow_guard,
+    cell_overflow_guard, solver_guard,
     finite_guard,
     guard_status,
     inverted_triangle_guard,
@@ -129,6 +129,9 @@ def build(config: RunConfig) -> Simulation:
     options = {}
     if cfg.time.scheme == "mc":
         options = dict(step_size=cfg.mc.step_size, leapfrog_steps=cfg.mc.leapfrog_steps, jitter=cfg.mc.jitter, X=X0)
+    if cfg.time.scheme == "implicit":
+        options = dict(tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
+                       slip_substeps=cfg.implicit.slip_substeps)
     stepper = make_stepper(fluid, system, cfg.time.dt, cfg.time.scheme, **options)
     key, key_initial = jax.random.split(jax.random.key(cfg.seed))
     return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system),
@@ -179,6 +182,9 @@ def _observers(cfg: RunConfig, system: ImmersedSystem) -> tuple:
         if system.n_solutes:
             out.append(Observer("solute_density", lambda st, s: number_density(
                 st.system.split(s.X).solutes, centroid(st.system.split(s.X).membrane), cfg.grid.L, c)))
+    if cfg.time.scheme == "implicit":
+        out += [Observer("solver_iterations", lambda st, s: s.solver.iterations),
+                Observer("solver_residual", lambda st, s: s.solver.residual)]
     if cfg.confinement.kind == "sphere":  # the interaction term is the well (4.8)
         def wall(st, s):
             p = st.system.term("interaction").params
@@ -208,4 +214,6 @@ def _guards(cfg: RunConfig, system: ImmersedSystem, center, cells) -> tuple:
         guards.append(inverted_triangle_guard())
     if cells is not None:
         guards.append(cell_overflow_guard(cells))
+    if cfg.time.scheme == "implicit":
+        guards.append(solver_guard(cfg.implicit.tolerance, cfg.implicit.max_iterations))
     return tuple(guards)

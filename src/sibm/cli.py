@@ -61,6 +61,8 @@ def _check(args):
     print(f"cost: {1e3 * per_step:.1f} ms per step here, about {per_step * config.time.steps / 60:.1f} min for the run")
     if config.time.scheme == "mc":
         return _check_monte_carlo(sim, state, args.probe_steps) if confined else EXIT_UNSTABLE
+    if config.time.scheme == "implicit" and sim.system.terms:
+        return _check_implicit(sim, state, args.probe_steps) if confined else EXIT_UNSTABLE
     if not sim.system.terms:
         print("stability: no forces, the fluid integrator is unconditionally stable")
         return EXIT_OK if confined else EXIT_UNSTABLE
@@ -78,6 +80,54 @@ def _check(args):
                   f"{'stable' if probe.stable else 'UNSTABLE'} at dt = {e.dt:g} ns (spectral radius {e.spectral_radius:.4f})")
             stable = stable and probe.stable
     return EXIT_OK if stable and confined else EXIT_UNSTABLE
+
+
+IMPLICIT_SADDLE_LIMIT = -0.5
+"""The most negative eigenvalue x of ½a (``ImplicitMargins``) ``sibm check`` accepts: a saddle
+direction then grows at most 3× per (sub)step, and the singular x = −1 is twice as far."""
+
+
+def _check_implicit(sim, state, probe_steps: int) -> int:
+    """The stiffness the implicit step absorbs (the explicit limit), its eigenvalue margins at the
+    initial configuration and after a thermal probe, and the solver's iterations over the probe;
+    exit 3 when the probe diverges, a solve fails, or a margin passes ``IMPLICIT_SADDLE_LIMIT``."""
+    import numpy as np
+
+    from sibm.integrator import make_stepper
+    from sibm.run import BlockRunner, DivergenceError
+    from sibm.stability import estimate_stability, implicit_margins
+
+    st, cfg = sim.stepper, sim.config
+    explicit = estimate_stability(make_stepper(st.fluid, st.system, st.dt, "explicit"), sim.X0)
+    print(f"implicit: fluid channel over dt = {st.dt:g} ns and {st.slip_substeps} slip substeps of "
+          f"{st.dt / st.slip_substeps:g} ns, GMRES to {st.tolerance:g} in at most {st.max_iterations} iterations; "
+          f"the explicit step would need: {_rate_limit(explicit)}")
+
+    def margins(where, X):
+        m = implicit_margins(st, X)
+        ok = min(m.fluid_smallest, m.slip_smallest) > IMPLICIT_SADDLE_LIMIT
+        print(f"implicit: eigenvalues of ½a {where}: fluid channel [{m.fluid_smallest:.3g}, {m.fluid_largest:.3g}], "
+              f"slip substep [{m.slip_smallest:.3g}, {m.slip_largest:.3g}]: "
+              + ("stable" if ok else f"UNSTABLE: below {IMPLICIT_SADDLE_LIMIT:g} (the step is singular at −1; "
+                                      "raise implicit.slip_substeps or lower time.dt)"))
+        return ok
+
+    stable = margins("at the initial configuration", sim.X0)
+    if not (cfg.fluid.thermal and probe_steps > 0):
+        return EXIT_OK if stable else EXIT_UNSTABLE
+    runner = BlockRunner(st, sim.key, lambda s_, s: {"iterations": s.solver.iterations,
+                                                     "residual": s.solver.residual}, 1, sim.status, sim.messages,
+                         record_after=True)
+    try:
+        result = runner(state, probe_steps)
+    except DivergenceError as error:
+        print(f"implicit: UNSTABLE: a thermal probe of {probe_steps} steps stopped: {error}")
+        return EXIT_UNSTABLE
+    its = result.records["iterations"]
+    print(f"implicit: GMRES iterations per step over a thermal probe of {probe_steps} steps: mean {np.mean(its):.1f}, "
+          f"median {np.median(its):g}, max {np.max(its)}; largest relative residual {np.max(result.records['residual']):.2g}")
+    stable = margins("after the probe", result.state.X) and stable
+    return EXIT_OK if stable else EXIT_UNSTABLE
 
 
 def _check_monte_carlo(sim, state, probe_steps: int) -> int:

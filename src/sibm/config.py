@@ -49,9 +49,10 @@ class GridConfig(_Section):
 class TimeConfig(_Section):
     dt: float = Field(units.TIME_STEP, gt=0, description="time step Δt, ns; (3.52)")
     steps: Int64 = Field(2000, ge=1, description="number of time steps, a multiple of output.every")
-    scheme: Literal["explicit", "mc"] = Field("explicit", description="'explicit': the SIBM step (3.55)–(3.62) "
-                                              "(docs/coupling.md); 'mc': exact Monte Carlo samples of exp(−Ẽ/k_BT), no "
-                                              "fluid, one HMC move per step (docs/mc.md); an implicit step is planned")
+    scheme: Literal["explicit", "implicit", "mc"] = Field(
+        "explicit", description="'explicit': the SIBM step (3.55)–(3.62) (docs/coupling.md); 'implicit': the same "
+        "step with the midpoint forces of the linearized energy, stable for stiff membranes (docs/implicit.md); "
+        "'mc': exact Monte Carlo samples of exp(−Ẽ/k_BT), no fluid, one HMC move per step (docs/mc.md)")
 
 
 class FluidConfig(_Section):
@@ -106,6 +107,16 @@ class MonteCarloConfig(_Section):
                           "resonances of εL with stiff modes")
 
 
+class ImplicitConfig(_Section):
+    tolerance: float = Field(1e-6, gt=0, lt=1, description="relative residual ‖b − Ax‖/‖b‖ the implicit step's "
+                             "GMRES solves must reach; a step that does not stops the run (docs/implicit.md)")
+    max_iterations: Int64 = Field(200, ge=1, le=2000, description="GMRES iterations allowed per solve (each one "
+                                  "Hessian–vector product, and one fluid solve in the fluid channel's)")
+    slip_substeps: Int64 = Field(16, ge=1, le=1000, description="slip substeps per step: the linearized slip "
+                                 "substep is singular where ½ (Δt/substeps) Υ⁻¹H has an eigenvalue −1, and a thermal "
+                                 "membrane's Hessian H has negative directions (`sibm check` prints the margin)")
+
+
 class OutputConfig(_Section):
     every: Int64 = Field(1, ge=1, description="steps between time-series records")
     snapshot_every: Int64 = Field(100, ge=1, description="steps between position snapshots, a multiple of every")
@@ -124,6 +135,7 @@ class RunConfig(_Section):
     solutes: SolutesConfig = SolutesConfig()
     confinement: ConfinementConfig = ConfinementConfig()
     mc: MonteCarloConfig = MonteCarloConfig()
+    implicit: ImplicitConfig = ImplicitConfig()
     output: OutputConfig = OutputConfig()
 
     @property

@@ -145,15 +145,22 @@ def fluid_step(coeffs: FluidCoefficients, u_hat, f_hat, noise=None):
     projected) or ``None`` for a deterministic step. Returns (û^{n+1}, Ω̂^n).
     """
     c = coeffs
-    f_projected = project_divergence_free(f_hat, c.s, c.inv_s2)
-    u_next = c.decay * u_hat + c.force_to_velocity * f_projected
-    omega = c.velocity_to_displacement * u_hat + c.force_to_displacement * f_projected
+    du, omega = force_response(c, f_hat)
+    u_next = c.decay * u_hat + du
+    omega = c.velocity_to_displacement * u_hat + omega
     if noise is not None:
         w, w_independent = noise
         xi = c.noise_velocity * w  # P⊥ Ξ̂ⁿ
         u_next = u_next + xi
         omega = omega + c.noise_correlated * xi + c.noise_independent * w_independent
     return u_next, omega
+
+
+def force_response(coeffs: FluidCoefficients, f_hat):
+    """The part of (û^{n+1}, Ω̂ⁿ) of :func:`fluid_step` that a force density ``f_hat`` held over the
+    step makes, linear in it: ((1 − a)τ/ρ P⊥f̂, τ(Δt − τ(1 − a))/ρ P⊥f̂) of (3.52), (3.59)."""
+    f_projected = project_divergence_free(f_hat, coeffs.s, coeffs.inv_s2)
+    return coeffs.force_to_velocity * f_projected, coeffs.force_to_displacement * f_projected
 
 
 def pressure_hat(coeffs: FluidCoefficients, f_hat, h: float):

@@ -19,19 +19,34 @@ from typing import Callable, ClassVar, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from sibm.coupling import interpolate, make_stencil, spread
 from sibm.energy import ImmersedSystem
-from sibm.fluid import FluidCoefficients, draw_noise, fluid_coefficients, fluid_step
+from sibm.fluid import FluidCoefficients, draw_noise, fluid_coefficients, fluid_step, force_response
 from sibm.grid import Grid, to_physical, to_spectral
+from sibm.krylov import gmres
+
+
+class SolverStats(NamedTuple):
+    """The implicit step's linear solves: the last step's Krylov iterations (all its solves) and
+    largest relative residual, and, since the state was made (``init``, a start or a resume), the
+    largest residual and the number of steps with a residual above the tolerance."""
+
+    iterations: jnp.ndarray  # int
+    residual: jnp.ndarray  # float
+    worst_residual: jnp.ndarray  # float
+    failures: jnp.ndarray  # int
 
 
 class State(NamedTuple):
-    """The dynamical state: fluid velocity (half spectrum), immersed points, step counter."""
+    """The dynamical state: fluid velocity (half spectrum), immersed points, step counter, and
+    the solver's statistics for a scheme that solves (None otherwise; not checkpointed)."""
 
     u_hat: jnp.ndarray  # (3, N, N, N//2+1) complex
     X: jnp.ndarray  # (M, 3)
     step: jnp.ndarray  # int scalar
+    solver: Optional[SolverStats] = None
 
 
 @dataclass(frozen=True)
@@ -90,18 +105,121 @@ class ExplicitStepper:
         """:func:`force_density` of this step's fluid and system."""
         return force_density(self.fluid, self.system, X, t)
 
+    def fluid_update(self, u_hat, key, F, stencil):
+        """(û^{n+1}, Γ[Ωⁿ]) of (3.52)–(3.60) with the forces ``F`` held over the step: the fluid's
+        velocity and the points' displacement through it (the drift (3.32) and noise included)."""
+        fluid, grid = self.fluid, self.fluid.grid
+        f = spread(stencil, F, grid, fluid.kT if fluid.thermal else None)
+        noise = draw_noise(self.coefficients, key, grid) if fluid.thermal else None
+        u_next, omega_hat = fluid_step(self.coefficients, u_hat, to_spectral(f, grid), noise)
+        return u_next, interpolate(stencil, to_physical(omega_hat, grid), grid)
+
+    def slip_update(self, X, key, F, dt, base=0.0):
+        """``base`` + Δt Υ⁻¹F + √(2k_BTΔt Υ⁻¹) 𝒩 of (3.61)–(3.62) at X over ``dt`` (summed in this
+        order), and the slip operators."""
+        slip, slip_noise = self.system.slip_operators(X)
+        moved = base + slip(F, dt)
+        if self.fluid.thermal:
+            moved = moved + slip_noise(jax.random.normal(key, X.shape), 2.0 * self.fluid.kT * dt)
+        return moved, slip
+
     def step(self, state: State, key) -> State:
         """One SIBM step (3.55)–(3.62) with the key of this step."""
-        fluid, grid, dt = self.fluid, self.fluid.grid, self.dt
-        f, F, stencil = self.force_density(state.X, state.step * dt)
+        stencil = make_stencil(state.X, self.fluid.grid, self.fluid.kernel_width)
+        F = self.system.forces(state.X, state.step * self.dt)
         key_fluid, key_points = jax.random.split(key)
-        noise = draw_noise(self.coefficients, key_fluid, grid) if fluid.thermal else None
-        u_next, omega_hat = fluid_step(self.coefficients, state.u_hat, to_spectral(f, grid), noise)
-        slip, slip_noise = self.system.slip_operators(state.X)
-        X_next = state.X + interpolate(stencil, to_physical(omega_hat, grid), grid) + slip(F, dt)
-        if fluid.thermal:
-            X_next = X_next + slip_noise(jax.random.normal(key_points, state.X.shape), 2.0 * fluid.kT * dt)
+        u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F, stencil)
+        X_next, _ = self.slip_update(state.X, key_points, F, self.dt, base=state.X + dX_fluid)
         return State(u_next, X_next, state.step + 1)
+
+
+TOLERANCE = 1e-6  # relative residual of the implicit step's solves (docs/implicit.md)
+MAX_ITERATIONS = 200  # Krylov iterations allowed per solve
+SLIP_SUBSTEPS = 16  # slip substeps per step (docs/implicit.md: the bias at 1, 4, 16)
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class ImplicitStepper(ExplicitStepper):
+    """The split linearly implicit θ = ½ step (docs/implicit.md). The step is the fluid channel
+    over Δt followed by the slip channel in ``slip_substeps`` substeps of δt = Δt/``slip_substeps``;
+    in each part the force held over the (sub)step is the midpoint force of the linearized energy,
+    F* = F(X) − ½ H(X) ΔX (H the Hessian of Ẽ), which gives
+
+        fluid:  (I + ½ Δt M_f H) ΔX = Γ[Ωⁿ]                  (the explicit (3.58)–(3.60), M_f = its
+                                                              response to forces), û^{n+1} with F*;
+        slip:   (I + ½ δt Υ⁻¹ H) ΔX = δt Υ⁻¹ F + √(2k_BT δt Υ⁻¹) 𝒩.
+
+    Each is solved by GMRES to the relative residual ``tolerance`` in at most ``max_iterations``
+    iterations. For a quadratic energy and constant mobility each part leaves exp(−Ẽ/k_BT)
+    invariant at any step, and so does their composition; the explicit step only as Δt → 0. The
+    slip is substepped because the linearized step is singular where ½ δt Υ⁻¹ H has an eigenvalue
+    −1, and a thermal membrane's Hessian has negative directions (docs/implicit.md)."""
+
+    scheme: ClassVar[str] = "implicit"
+    tolerance: float = _static(default=TOLERANCE)
+    max_iterations: int = _static(default=MAX_ITERATIONS)
+    slip_substeps: int = _static(default=SLIP_SUBSTEPS)
+
+    @classmethod
+    def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, tolerance: float = TOLERANCE,
+               max_iterations: int = MAX_ITERATIONS, slip_substeps: int = SLIP_SUBSTEPS):
+        if not (np.isfinite(tolerance) and 0 < tolerance < 1):
+            raise ValueError(f"tolerance = {tolerance!r}: must be in (0, 1)")
+        for name, value in (("max_iterations", max_iterations), ("slip_substeps", slip_substeps)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"{name} = {value!r}: must be a positive integer")
+        explicit = ExplicitStepper.create(fluid, system, dt)
+        return cls(fluid, explicit.dt, explicit.coefficients, system, float(tolerance), int(max_iterations),
+                   int(slip_substeps))
+
+    def init(self, X, u_hat=None) -> State:
+        zero, zero_int = jnp.zeros((), jnp.float64), jnp.zeros((), jnp.int64)  # not weakly typed: as step returns
+        return super().init(X, u_hat)._replace(solver=SolverStats(zero_int, zero, zero, zero_int))
+
+    def fluid_mobility(self, stencil):
+        """w ↦ Δt M_f w: the points' displacement through the fluid over the step in response to
+        forces w at them (spread, (3.59), interpolate), at the stencil's positions."""
+        grid = self.fluid.grid
+
+        def apply(w):
+            _, omega_hat = force_response(self.coefficients, to_spectral(spread(stencil, w, grid), grid))
+            return interpolate(stencil, to_physical(omega_hat, grid), grid)
+
+        return apply
+
+    def linearized_forces(self, X, t):
+        """(F(X), v ↦ −H(X) v) with H the Hessian of Ẽ at time t."""
+        return jax.linearize(lambda Y: self.system.forces(Y, t), X)
+
+    def _solve(self, mobility, minus_hessian, b):
+        """ΔX of (I + ½ mobility H) ΔX = b (``mobility`` already times the (sub)step)."""
+        return gmres(lambda v: v - 0.5 * mobility(minus_hessian(v)), b, self.tolerance, self.max_iterations)
+
+    def step(self, state: State, key) -> State:
+        """One split θ = ½ step with the key of this step."""
+        grid, t, n_sub = self.fluid.grid, state.step * self.dt, self.slip_substeps
+        delta = self.dt / n_sub
+        stencil = make_stencil(state.X, grid, self.fluid.kernel_width)
+        F, minus_hessian = self.linearized_forces(state.X, t)
+        key_fluid, key_points = jax.random.split(key)
+        u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F, stencil)
+        dX, fluid_info = self._solve(self.fluid_mobility(stencil), minus_hessian, dX_fluid)
+        du, _ = force_response(self.coefficients, to_spectral(spread(stencil, 0.5 * minus_hessian(dX), grid), grid))
+
+        def slip_substep(j, carry):
+            X, iterations, worst = carry
+            F, minus_hessian = self.linearized_forces(X, t)
+            b, slip = self.slip_update(X, jax.random.fold_in(key_points, j), F, delta)
+            dX, info = self._solve(lambda w: slip(w, delta), minus_hessian, b)
+            return X + dX, iterations + info.iterations, jnp.maximum(worst, info.residual)
+
+        X, iterations, residual = jax.lax.fori_loop(
+            0, n_sub, slip_substep, (state.X + dX, fluid_info.iterations, fluid_info.residual))
+        previous = state.solver if state.solver is not None else self.init(state.X).solver
+        stats = SolverStats(iterations, residual, jnp.maximum(previous.worst_residual, residual),
+                            previous.failures + (residual > self.tolerance))
+        return State(u_next + du, X, state.step + 1, stats)
 
 
 def schemes() -> dict:
@@ -110,7 +228,7 @@ def schemes() -> dict:
     (which builds on this module, hence imported here, when asked for)."""
     from sibm.mc import MonteCarloStepper
 
-    return {cls.scheme: cls for cls in (ExplicitStepper, MonteCarloStepper)}
+    return {cls.scheme: cls for cls in (ExplicitStepper, ImplicitStepper, MonteCarloStepper)}
 
 
 def make_stepper(fluid: Fluid, system: ImmersedSystem, dt: float, scheme: str = "explicit", **options):

@@ -74,6 +74,15 @@ def cell_overflow_guard(cells: CellGrid) -> Guard:
                  lambda system, s: cell_overflow(system.split(s.X).membrane, cells))
 
 
+def solver_guard(tolerance: float, max_iterations: int) -> Guard:
+    """A step of the implicit scheme whose linear solve missed its tolerance (counted in the
+    state's :class:`sibm.integrator.SolverStats` since it was made, so no step goes unseen)."""
+    return Guard(f"the implicit step's linear solve did not converge (relative residual above implicit.tolerance = "
+                 f"{tolerance:g} after implicit.max_iterations = {max_iterations} GMRES iterations; raise "
+                 "implicit.max_iterations or implicit.slip_substeps, docs/implicit.md)",
+                 lambda system, s: s.solver.failures > 0)
+
+
 def guard_status(guards: Sequence[Guard]) -> Callable:
     """``status(stepper, state)``: 0 when every guard passes, else 1 + the index of the first that
     fails (the ``status`` of :class:`BlockRunner`, with ``messages`` = the guards' messages)."""

@@ -20,7 +20,6 @@ import numpy as np
 from sibm import io
 from sibm.builder import Simulation, build
 from sibm.config import RunConfig, load_config, parse_config, to_toml
-from sibm.integrator import State
 from sibm.run import Interrupt, Outcome, RunProgress, run_loop
 
 RESUMABLE_KEYS = ("time.steps", "output.every", "output.snapshot_every", "output.checkpoint_every",
@@ -88,7 +87,7 @@ def resume(folder: Path, more_steps: Optional[int] = None, quiet: bool = False) 
             data["time"]["steps"] = step + more_steps
             config = parse_config(data)  # the cross-key checks on the new length
         sim = build(config)
-        state = State(jnp.asarray(ck["u_hat"]), jnp.asarray(ck["X"]), jnp.asarray(ck["step"]))
+        state = sim.stepper.init(jnp.asarray(ck["X"]), jnp.asarray(ck["u_hat"]))._replace(step=jnp.asarray(ck["step"]))
         if state.X.shape != sim.X0.shape or state.u_hat.shape != (3,) + sim.fluid.grid.spectral_shape:
             raise io.FolderError(f"{str(folder / io.CHECKPOINT)!r}: its state does not fit config.toml "
                                  f"(positions {state.X.shape}, expected {sim.X0.shape})")

@@ -48,7 +48,7 @@ def _linearized_step(stepper, dt: float, X):
     key = jax.random.key(0)
 
     def S(u_hat, X):
-        s = deterministic.step(State(u_hat, X, jnp.asarray(0, dtype=jnp.int64)), key)
+        s = deterministic.step(deterministic.init(X, u_hat), key)
         return s.u_hat, s.X
 
     _, jvp = jax.linearize(S, u0, jnp.asarray(X))
@@ -124,3 +124,60 @@ def probe_stability(stepper, state: State, key, n_steps: int, status: Optional[C
     except DivergenceError as error:
         return ProbeResult(n_steps, None, str(error))
     return ProbeResult(n_steps, estimate_stability(stepper, result.state.X, **options), None)
+
+
+class ImplicitMargins(NamedTuple):
+    """Extreme eigenvalues x of the operators ½ a that the split implicit step inverts as I + ½ a
+    (:class:`sibm.integrator.ImplicitStepper`): a = Δt M_f H in the fluid channel and
+    a = δt Υ⁻¹H in a slip substep. A mode with x ≥ 0 is damped (amplification (1 − x)/(1 + x));
+    one with x < 0, a saddle direction of the energy, grows by (1 + |x|)/(1 − |x|) per (sub)step
+    and the step is singular at x = −1."""
+
+    fluid_smallest: float
+    fluid_largest: float
+    slip_smallest: float
+    slip_largest: float
+
+
+DENSE_MARGINS = 300
+"""Up to this many coordinates :func:`implicit_margins` uses dense eigenvalues."""
+
+
+def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_below: Optional[int] = None
+                     ) -> ImplicitMargins:
+    """:class:`ImplicitMargins` at X by ARPACK (``scipy.sparse.linalg``) on the operators, applied
+    by jitted JAX products. The slip operator is symmetrized as B H B with B = (½ δt Υ⁻¹)^½ (same
+    nonzero eigenvalues); the fluid one is not symmetric in the coordinates (its eigenvalues are
+    real, those of the symmetric M_f^½ H M_f^½), so its extremes come from the non-symmetric
+    solver and are rounded to their real parts. Below ``dense_below`` coordinates (default
+    ``DENSE_MARGINS``) the operators are formed densely instead."""
+    from scipy.sparse.linalg import LinearOperator, eigs, eigsh
+
+    from sibm.coupling import make_stencil
+
+    X = jnp.asarray(X)
+    shape, n = X.shape, X.size
+    _, minus_hessian = stepper.linearized_forces(X, t)
+    stencil = make_stencil(X, stepper.fluid.grid, stepper.fluid.kernel_width)
+    fluid = stepper.fluid_mobility(stencil)
+    _, slip_root = stepper.system.slip_operators(X)
+    delta = stepper.dt / stepper.slip_substeps
+    fluid_op = jax.jit(lambda v: -0.5 * fluid(minus_hessian(v.reshape(shape))).reshape(-1))
+    slip_op = jax.jit(lambda v: -slip_root(minus_hessian(slip_root(v.reshape(shape), 0.5 * delta)), 0.5 * delta).reshape(-1))
+
+    def operator(f):
+        return LinearOperator((n, n), matvec=lambda v: np.asarray(f(jnp.asarray(v, dtype=jnp.float64))), dtype=np.float64)
+
+    if n <= (DENSE_MARGINS if dense_below is None else dense_below):  # ARPACK wants n ≫ k = 1
+        ends = []
+        for f in (fluid_op, slip_op):
+            eig = np.linalg.eigvals(np.stack([np.asarray(f(jnp.eye(n)[i])) for i in range(n)], axis=1)).real
+            ends += [float(eig.min()), float(eig.max())]
+        return ImplicitMargins(*ends)
+    start = np.random.default_rng(0).normal(size=n)
+    slip_ends = [float(eigsh(operator(slip_op), k=1, which=w, tol=tolerance, v0=start, return_eigenvectors=False)[0])
+                 for w in ("SA", "LA")]
+    fluid_ends = [float(np.real(eigs(operator(fluid_op), k=1, which=w, tol=tolerance, v0=start,
+                                     return_eigenvectors=False)[0])) for w in ("SR", "LR")]
+    return ImplicitMargins(fluid_ends[0], fluid_ends[1], slip_ends[0], slip_ends[1])
+
