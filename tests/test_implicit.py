@@ -18,7 +18,7 @@ from sibm.run import BlockRunner, DivergenceError
 from sibm.stability import implicit_margins
 from sibm.statistics import mean_stderr
 
-from test_cli import TINY, _assert_same_run
+from test_cli import ROOT, TINY, _assert_same_run
 
 
 def test_gmres_solves_a_nonsymmetric_system_and_reports_its_iterations():
@@ -123,3 +123,19 @@ def test_implicit_resume_is_bit_for_bit(tmp_path):
     assert main(["run", str(TINY), "--out", str(part), "--quiet", "--set", "time.steps=20", *extra]) == 0
     assert main(["resume", str(part), "--steps", "20", "--quiet"]) == 0
     _assert_same_run(full, part)
+
+
+def test_automatic_slip_substeps_are_the_fewest_that_meet_the_noise_bound():
+    """√(2k_BTδt max Υ⁻¹) ≤ 3 % of the mean edge (membrane) and of c (solutes), with δt = Δt/n."""
+    from sibm.integrator import SLIP_NOISE_FRACTION, automatic_slip_substeps
+
+    config = load_config(ROOT / "docs" / "validation" / "vesicle_small_attempt.toml")
+    sim = build(config)
+    X, system, kT, c = np.asarray(sim.X0), sim.system, config.kT, config.c
+    n = automatic_slip_substeps(system, X, kT, 1.0, c)
+    assert sim.stepper.slip_substeps == n
+    edges = system.mesh.edges
+    edge = np.linalg.norm(X[edges[:, 1]] - X[edges[:, 0]], axis=1).mean()
+    worst = max(np.sqrt(2 * kT * np.max(system.mobility[:system.n_membrane])) / edge,
+                np.sqrt(2 * kT * np.max(system.mobility[system.n_membrane:])) / c)
+    assert worst / np.sqrt(n) <= SLIP_NOISE_FRACTION < worst / np.sqrt(n - 1)

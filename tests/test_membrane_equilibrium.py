@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from sibm.theory import discrete_equilibrium_radius, equilibrium_radius, membrane_mean_area
 from sibm.units import BOLTZMANN, TEMPERATURE
@@ -39,3 +40,13 @@ def test_discrete_radius_reduces_to_4_19_and_to_the_mean_area():
     R = discrete_equilibrium_radius(0, 642, KT, sigma)
     assert abs(4 * np.pi * R**2 / membrane_mean_area(642, KT, sigma) - 1) < 1e-12
     assert abs(discrete_equilibrium_radius(100, 642, KT, sigma) - 272.2112) < 1e-3  # docs/theory.md
+
+
+@pytest.mark.slow
+def test_stiff_membrane_samples_the_exact_mean_area_with_the_implicit_step():
+    """Issue 11's statistic: bending 2 k_BT and shear κ_s = 1e5 at Δt = 1 ns, where the explicit
+    step overshoots (82.47 ± 3.89, docs/theory.md), with the implicit step's automatic 14 slip
+    substeps (docs/implicit.md: 61.02 ± 0.97). About 3–4 minutes on two cores."""
+    est, exact = _example().mean_area(5e6, 1e5, dt=1.0, steps=20_000, scheme="implicit")
+    assert est.stderr < 0.03 * exact
+    assert abs(est.mean - exact) < 3 * est.stderr, (est.mean, est.stderr)

@@ -5,8 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sibm.mesh import icosphere
+from sibm.mesh import icosphere, total_area
 from sibm.solutes import (
+    CELL_AREA_FACTOR,
     barrier_climbs,
     cell_overflow,
     make_cell_grid,
@@ -123,3 +124,15 @@ def test_spherical_well_barrier_and_forces():
     assert np.sum(F[1] * rhat[1]) > 0  # outside the peak: pushed outward
     np.testing.assert_allclose(np.cross(F, rhat), 0.0, atol=1e-12)  # central
     assert np.all(F[2] == 0)
+
+
+def test_cell_capacity_has_room_for_the_membrane_a_cell_can_hold():
+    """A sparse initial occupancy (a few vertices per cell) is not the bound: with the membrane's
+    area per vertex the capacity covers CELL_AREA_FACTOR w² of membrane."""
+    V, mesh = icosphere(2)
+    X = 50.0 + 30.0 * V
+    a_v = float(total_area(jnp.asarray(X), mesh)) / len(X)
+    plain = make_cell_grid(X, 6.25, 100.0)
+    sized = make_cell_grid(X, 6.25, 100.0, area_per_vertex=a_v)
+    assert sized.capacity == max(plain.capacity, int(np.ceil(CELL_AREA_FACTOR * sized.width**2 / a_v)))
+    assert sized.capacity > plain.capacity  # here the area bound is the larger

@@ -42,3 +42,19 @@ def test_stderr_covers_the_mean_of_correlated_series():
     z = np.array(z)
     # the sample standard deviation of 200 unit normals is 1 ± 0.05
     assert abs(z.std() - 1.0) < 4 * 0.05
+
+
+
+def test_two_sample_ks_counts_correlated_draws_by_their_effective_size():
+    """Two AR(1) series (τ_int = (1 + φ)/(1 − φ) = 19) of one law pass at about the test's level
+    (the naive test, counting every draw as independent, would reject most such pairs); shifted by
+    one standard deviation they fail."""
+    from sibm.statistics import two_sample_ks
+
+    phi, n = 0.9, 4000
+    p_same = [two_sample_ks(_ar1(phi, n, 2 * k), _ar1(phi, n, 2 * k + 1)).p_value for k in range(40)]
+    assert np.mean(np.asarray(p_same) < 0.05) <= 0.2  # 5 % expected; more than 8 of 40 has p < 1e-3
+    sd = 1 / np.sqrt(1 - phi**2)
+    test = two_sample_ks(_ar1(phi, n, 100), _ar1(phi, n, 101) + sd)
+    assert test.p_value < 1e-3
+    assert all(150 < size < 300 for size in test.effective_sizes)  # n/τ_int = 4000/19 = 210

@@ -16,9 +16,9 @@ from sibm.config import DEFAULT_VERTEX_DRAG, RunConfig, read_positions
 from sibm.energy import ImmersedSystem, Term
 from sibm.fluid import equilibrium_velocity
 from sibm.grid import Grid
-from sibm.integrator import Fluid, State, make_stepper
+from sibm.integrator import Fluid, State, automatic_slip_substeps, make_stepper
 from sibm.membrane import reference_geometry
-from sibm.mesh import icosphere, vertex_areas
+from sibm.mesh import icosphere, total_area, vertex_areas
 from sibm.observables import (
     centroid,
     membrane_volume,
@@ -113,7 +113,10 @@ def build(config: RunConfig) -> Simulation:
         membrane = center + cfg.membrane.radius * V
         reference = reference_geometry(jnp.asarray(membrane), mesh)
     solutes = _initial_solutes(cfg, center)
-    cells = make_cell_grid(membrane, c, cfg.grid.L) if cfg.confinement.kind == "membrane" else None
+    cells = None
+    if cfg.confinement.kind == "membrane":
+        area_per_vertex = float(total_area(jnp.asarray(membrane), mesh)) / len(membrane)
+        cells = make_cell_grid(membrane, c, cfg.grid.L, area_per_vertex=area_per_vertex)
     context = Context(cfg, membrane, mesh, reference, center, cells)
     terms = []
     for spec in TERMS:
@@ -130,8 +133,9 @@ def build(config: RunConfig) -> Simulation:
     if cfg.time.scheme == "mc":
         options = dict(step_size=cfg.mc.step_size, leapfrog_steps=cfg.mc.leapfrog_steps, jitter=cfg.mc.jitter, X=X0)
     if cfg.time.scheme == "implicit":
+        substeps = cfg.implicit.slip_substeps or automatic_slip_substeps(system, X0, cfg.kT, cfg.time.dt, c)
         options = dict(tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
-                       slip_substeps=cfg.implicit.slip_substeps)
+                       slip_substeps=substeps)
     stepper = make_stepper(fluid, system, cfg.time.dt, cfg.time.scheme, **options)
     key, key_initial = jax.random.split(jax.random.key(cfg.seed))
     return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system),

@@ -112,9 +112,10 @@ class ImplicitConfig(_Section):
                              "GMRES solves must reach; a step that does not stops the run (docs/implicit.md)")
     max_iterations: Int64 = Field(200, ge=1, le=2000, description="GMRES iterations allowed per solve (each one "
                                   "Hessian–vector product, and one fluid solve in the fluid channel's)")
-    slip_substeps: Int64 = Field(16, ge=1, le=1000, description="slip substeps per step: the linearized slip "
-                                 "substep is singular where ½ (Δt/substeps) Υ⁻¹H has an eigenvalue −1, and a thermal "
-                                 "membrane's Hessian H has negative directions (`sibm check` prints the margin)")
+    slip_substeps: Optional[Int64] = Field(None, ge=1, le=10000, description="slip substeps per step; default: the "
+                                           "fewest that keep each point's slip noise per substep √(2k_BTδt/γ) within 3 % "
+                                           "of its length scale (the mesh's mean edge, c for solutes), which bounds the "
+                                           "step's nonlinear bias (docs/implicit.md); `sibm check` prints the number")
 
 
 class OutputConfig(_Section):

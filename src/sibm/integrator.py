@@ -135,14 +135,34 @@ class ExplicitStepper:
 
 TOLERANCE = 1e-6  # relative residual of the implicit step's solves (docs/implicit.md)
 MAX_ITERATIONS = 200  # Krylov iterations allowed per solve
-SLIP_SUBSTEPS = 16  # slip substeps per step (docs/implicit.md: the bias at 1, 4, 16)
+SLIP_NOISE_FRACTION = 0.03
+"""The automatic number of slip substeps keeps each point's slip noise per substep,
+√(2k_BT δt/γ), at most this fraction of its length scale: the mean edge of the membrane, the
+kernel width c for solutes (docs/implicit.md: the measured bias at 12 %, 6 % and 3 % of the edge)."""
+
+
+def automatic_slip_substeps(system: ImmersedSystem, X, kT: float, dt: float, kernel_width: float) -> int:
+    """The smallest n with √(2k_BT (Δt/n) max Υ⁻¹) ≤ ``SLIP_NOISE_FRACTION`` ℓ for the membrane
+    (ℓ its mean edge length at X) and for the solutes (ℓ = c)."""
+    X = np.asarray(X)
+    mobility = np.asarray(system.mobility)
+    n_v = system.n_membrane
+    groups = []
+    if n_v:
+        edges = system.mesh.edges
+        groups.append((mobility[:n_v].max(), np.linalg.norm(X[edges[:, 1]] - X[edges[:, 0]], axis=1).mean()))
+    if system.n_solutes:
+        groups.append((mobility[n_v:].max(), kernel_width))
+    needed = [2.0 * kT * dt * m / (SLIP_NOISE_FRACTION * length) ** 2 for m, length in groups]
+    return max([1] + [int(np.ceil(x)) for x in needed])
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class ImplicitStepper(ExplicitStepper):
     """The split linearly implicit θ = ½ step (docs/implicit.md). The step is the fluid channel
-    over Δt followed by the slip channel in ``slip_substeps`` substeps of δt = Δt/``slip_substeps``;
+    over Δt followed by the slip channel in ``slip_substeps`` substeps of δt = Δt/``slip_substeps``
+    (a config's default: :func:`automatic_slip_substeps`);
     in each part the force held over the (sub)step is the midpoint force of the linearized energy,
     F* = F(X) − ½ H(X) ΔX (H the Hessian of Ẽ), which gives
 
@@ -159,11 +179,11 @@ class ImplicitStepper(ExplicitStepper):
     scheme: ClassVar[str] = "implicit"
     tolerance: float = _static(default=TOLERANCE)
     max_iterations: int = _static(default=MAX_ITERATIONS)
-    slip_substeps: int = _static(default=SLIP_SUBSTEPS)
+    slip_substeps: int = _static(default=1)
 
     @classmethod
     def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, tolerance: float = TOLERANCE,
-               max_iterations: int = MAX_ITERATIONS, slip_substeps: int = SLIP_SUBSTEPS):
+               max_iterations: int = MAX_ITERATIONS, slip_substeps: int = 1):
         if not (np.isfinite(tolerance) and 0 < tolerance < 1):
             raise ValueError(f"tolerance = {tolerance!r}: must be in (0, 1)")
         for name, value in (("max_iterations", max_iterations), ("slip_substeps", slip_substeps)):

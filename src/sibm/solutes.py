@@ -59,15 +59,25 @@ class CellGrid:
         return self.L / self.cells_per_side
 
 
-def make_cell_grid(X_membrane, c, L, margin: float = 2.0) -> CellGrid | None:
-    """Cells of width ≥ 2c with room for ``margin`` × the largest occupancy of ``X_membrane``;
-    ``None`` when the box holds fewer than 3 cells per side (all pairs are then as cheap)."""
+CELL_AREA_FACTOR = 4.0
+"""A cell of width w holds at most about CELL_AREA_FACTOR w² of membrane: a flat patch cuts at most
+√2 w² (the cube's largest cross-section); the rest is room for curvature and roughness."""
+
+
+def make_cell_grid(X_membrane, c, L, margin: float = 2.0, area_per_vertex: float | None = None) -> CellGrid | None:
+    """Cells of width ≥ 2c with room for ``margin`` × the largest occupancy of ``X_membrane``,
+    and, given the membrane's ``area_per_vertex``, for ``CELL_AREA_FACTOR`` w² of membrane (a few
+    vertices per cell can double by thermal motion alone); ``None`` when the box holds fewer than 3
+    cells per side (all pairs are then as cheap)."""
     n = int(math.floor(L / (2.0 * c)))
     if n < 3:
         return None
     probe = CellGrid(float(L), n, 1)
     counts = np.bincount(np.asarray(_cell_index(jnp.asarray(X_membrane), probe)), minlength=n**3)
-    return CellGrid(float(L), n, int(math.ceil(margin * max(1, counts.max()))))
+    capacity = margin * max(1, counts.max())
+    if area_per_vertex is not None:
+        capacity = max(capacity, CELL_AREA_FACTOR * probe.width**2 / area_per_vertex)
+    return CellGrid(float(L), n, int(math.ceil(capacity)))
 
 
 def _cell_coordinates(X, cells: CellGrid):

@@ -43,3 +43,26 @@ def mean_stderr(x) -> SeriesEstimate:
         raise ValueError(f"need a 1-D series of at least 2 values, got shape {x.shape}")
     tau = integrated_autocorrelation_time(x)
     return SeriesEstimate(float(x.mean()), float(np.sqrt(x.var() * tau / x.size)), tau, x.size)
+
+
+
+class TwoSampleTest(NamedTuple):
+    statistic: float  # Kolmogorov–Smirnov D = sup |F_a − F_b|
+    p_value: float  # from the effective sample sizes n/τ_int
+    effective_sizes: tuple
+
+
+def two_sample_ks(a, b) -> TwoSampleTest:
+    """Kolmogorov–Smirnov test that two correlated series sample one law: D is the usual
+    statistic, and Kolmogorov's asymptotic law of √n_e D is applied with n_e = n_a n_b/(n_a + n_b)
+    of the effective sizes n/τ_int (a correlated series carries about that many independent draws)."""
+    from scipy.stats import kstwobign
+
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    sizes = tuple(x.size / integrated_autocorrelation_time(x) for x in (a, b))
+    sa, sb = np.sort(a), np.sort(b)
+    grid = np.concatenate([sa, sb])
+    D = float(np.max(np.abs(np.searchsorted(sa, grid, side="right") / sa.size
+                            - np.searchsorted(sb, grid, side="right") / sb.size)))
+    n_e = sizes[0] * sizes[1] / (sizes[0] + sizes[1])
+    return TwoSampleTest(D, float(kstwobign.sf(np.sqrt(n_e) * D)), sizes)
