@@ -21,7 +21,7 @@ import numpy as np
 from sibm import terms
 from sibm.energy import ImmersedSystem, Term
 from sibm.grid import Grid
-from sibm.integrator import Fluid, automatic_slip_substeps, make_stepper, simulate
+from sibm.integrator import Fluid, make_stepper, simulate
 from sibm.membrane import reference_geometry
 from sibm.mesh import icosphere, total_area
 from sibm.statistics import mean_stderr
@@ -46,8 +46,8 @@ def mean_area(kappa_b=0.0, kappa_s=0.0, dt=1.0, steps=20_000, seed=0, radius=35.
     # a term with a zero modulus adds nothing to the energy or the forces: left out (as sibm.terms does)
     energy = tuple(term for term, modulus in zip(energy, (kappa_b, sigma, kappa_s)) if modulus != 0)
     system = ImmersedSystem(n, 0, terms=energy, mobility=jnp.full(n, 1 / gamma), mesh=mesh)
-    if scheme == "implicit":  # the automatic slip substeps of a config (docs/implicit.md) unless given
-        options.setdefault("slip_substeps", automatic_slip_substeps(system, X, KT, dt, grid.h))
+    if scheme == "implicit":  # X for the automatic slip substeps (docs/implicit.md), unless they are given
+        options.setdefault("X", X)
     stepper = make_stepper(Fluid(grid, DENSITY, VISCOSITY, KT, grid.h), system, dt, scheme, **options)
     _, areas, _ = simulate(stepper, stepper.init(jnp.asarray(X)), jax.random.key(seed), steps // 10, 10,
                            lambda st, s: total_area(s.X, mesh))

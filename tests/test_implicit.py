@@ -12,8 +12,9 @@ from sibm.builder import build
 from sibm.cli import main
 from sibm.config import load_config, parse_config
 from sibm.coupling import make_stencil
+from sibm.grid import in_K, unique_mode_mask
 from sibm.krylov import gmres
-from sibm.observables import temperature
+from sibm.observables import modal_temperature, temperature
 from sibm.run import BlockRunner, DivergenceError
 from sibm.stability import implicit_margins
 from sibm.statistics import mean_stderr
@@ -34,6 +35,8 @@ def test_gmres_solves_a_nonsymmetric_system_and_reports_its_iterations():
     # too few iterations: the residual says so (the caller stops the run on it)
     _, short = gmres(apply, b, 1e-10, 3)
     assert int(short.iterations) == 3 and float(short.residual) > 1e-3
+    _, singular = gmres(lambda v: 0.0 * v, b, 1e-10, 10)  # no solution: reported as a failure
+    assert not float(singular.residual) <= 1e-10
     x0, zero = gmres(apply, jnp.zeros_like(b), 1e-10, 10)
     assert int(zero.iterations) == 0 and float(zero.residual) == 0.0 and not np.any(np.asarray(x0))
 
@@ -53,7 +56,8 @@ def _dimer_records(config, steps):
 
     def observe(st, s):
         d = s.X[0::2] - s.X[1::2]
-        return {"r2": jnp.sum(d**2, axis=1), "T": temperature(s.u_hat, grid, rho)}
+        return {"r2": jnp.sum(d**2, axis=1), "T": temperature(s.u_hat, grid, rho),
+                "Tk": modal_temperature(s.u_hat, grid, rho)}
 
     runner = BlockRunner(sim.stepper, sim.key, observe, 1, sim.status, sim.messages)
     return sim, runner(sim.initial_state(), steps).records
@@ -61,8 +65,8 @@ def _dimer_records(config, steps):
 
 def test_quadratic_energy_has_its_exact_law_at_a_step_the_explicit_scheme_cannot_take():
     """Zero-rest-length springs (3.12) are quadratic and the solutes' slip mobility constant:
-    with one slip substep (a = 2KΔt/γ = 17.7) the θ = ½ step keeps ⟨|r|²⟩ = 3k_BT/K and the fluid's
-    temperature (4.5), while the explicit step diverges."""
+    with one slip substep (a = 2KΔt/γ = 17.7) the θ = ½ step keeps ⟨|r|²⟩ = 3k_BT/K, the fluid's
+    temperature (4.5) and its modal temperatures (4.7), while the explicit step flies apart."""
     sim, rec = _dimer_records(_stiff_dimers("explicit"), 400)
     kT = sim.config.kT
     # the spring acts on the minimum image, so the unstable explicit dimers stay finite but fly apart
@@ -73,6 +77,12 @@ def test_quadratic_energy_has_its_exact_law_at_a_step_the_explicit_scheme_cannot
     assert abs(r2.mean - 1.0) < 3 * r2.stderr, r2
     T = mean_stderr(rec["T"][200:])
     assert abs(T.mean - sim.config.fluid.T) < 3 * T.stderr, T
+    unique = unique_mode_mask(sim.fluid.grid)  # the modal temperatures (4.7), on and off 𝒦
+    for mask in (unique & in_K(sim.fluid.grid), unique & ~in_K(sim.fluid.grid)):
+        estimates = [mean_stderr(series) for series in rec["Tk"][200:, mask].T]
+        mean = np.mean([e.mean for e in estimates])
+        stderr = np.sqrt(np.sum([e.stderr**2 for e in estimates])) / len(estimates)
+        assert abs(mean - sim.config.fluid.T) < 3 * stderr, (mask.sum(), mean, stderr)
 
 
 def _dense(apply, n):

@@ -16,7 +16,7 @@ from sibm.config import DEFAULT_VERTEX_DRAG, RunConfig, read_positions
 from sibm.energy import ImmersedSystem, Term
 from sibm.fluid import equilibrium_velocity
 from sibm.grid import Grid
-from sibm.integrator import Fluid, State, automatic_slip_substeps, make_stepper
+from sibm.integrator import Fluid, State, make_stepper
 from sibm.membrane import reference_geometry
 from sibm.mesh import icosphere, total_area, vertex_areas
 from sibm.observables import (
@@ -31,11 +31,12 @@ from sibm.observables import (
 )
 from sibm.run import (
     ball_escape_guard,
-    cell_overflow_guard, solver_guard,
+    cell_overflow_guard,
     finite_guard,
     guard_status,
     inverted_triangle_guard,
     membrane_escape_guard,
+    solver_guard,
 )
 from sibm.solutes import make_cell_grid
 from sibm.terms import TERMS, Context
@@ -133,9 +134,8 @@ def build(config: RunConfig) -> Simulation:
     if cfg.time.scheme == "mc":
         options = dict(step_size=cfg.mc.step_size, leapfrog_steps=cfg.mc.leapfrog_steps, jitter=cfg.mc.jitter, X=X0)
     if cfg.time.scheme == "implicit":
-        substeps = cfg.implicit.slip_substeps or automatic_slip_substeps(system, X0, cfg.kT, cfg.time.dt, c)
         options = dict(tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
-                       slip_substeps=substeps)
+                       slip_substeps=cfg.implicit.slip_substeps, X=X0)
     stepper = make_stepper(fluid, system, cfg.time.dt, cfg.time.scheme, **options)
     key, key_initial = jax.random.split(jax.random.key(cfg.seed))
     return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system),

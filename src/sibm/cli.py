@@ -104,7 +104,13 @@ def _check_implicit(sim, state, probe_steps: int) -> int:
           f"the explicit step would need: {_rate_limit(explicit)}")
 
     def margins(where, X):
-        m = implicit_margins(st, X)
+        from scipy.sparse.linalg import ArpackError
+
+        try:
+            m = implicit_margins(st, X)
+        except ArpackError as error:
+            print(f"implicit: UNSTABLE: the eigenvalues of ½a {where} could not be computed ({error})")
+            return False
         ok = min(m.fluid_smallest, m.slip_smallest) > IMPLICIT_SADDLE_LIMIT
         print(f"implicit: eigenvalues of ½a {where}: fluid channel [{m.fluid_smallest:.3g}, {m.fluid_largest:.3g}], "
               f"slip substep [{m.slip_smallest:.3g}, {m.slip_largest:.3g}]: "

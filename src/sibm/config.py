@@ -114,8 +114,9 @@ class ImplicitConfig(_Section):
                                   "Hessian–vector product, and one fluid solve in the fluid channel's)")
     slip_substeps: Optional[Int64] = Field(None, ge=1, le=10000, description="slip substeps per step; default: the "
                                            "fewest that keep each point's slip noise per substep √(2k_BTδt/γ) within 3 % "
-                                           "of its length scale (the mesh's mean edge, c for solutes), which bounds the "
-                                           "step's nonlinear bias (docs/implicit.md); `sibm check` prints the number")
+                                           "of its length scale (the mesh's mean edge, c for solutes), which kept the "
+                                           "measured nonlinear bias near or below 2 % (docs/implicit.md); `sibm check` "
+                                           "prints the number")
 
 
 class OutputConfig(_Section):

@@ -67,13 +67,17 @@ def _static(**kw):
     return field(metadata=dict(static=True), **kw)
 
 
-def force_density(fluid: Fluid, system: ImmersedSystem, X, t):
+def spread_forces(fluid: Fluid, stencil, F):
     """fⁿ = Λ Fⁿ + k_BT ∇_X·Λ of (3.34) on the grid, shape (3, N, N, N) (the drift only when
-    ``fluid.thermal``); also Fⁿ = −∇Ẽ(Xⁿ) and the stencil."""
+    ``fluid.thermal``)."""
+    return spread(stencil, F, fluid.grid, fluid.kT if fluid.thermal else None)
+
+
+def force_density(fluid: Fluid, system: ImmersedSystem, X, t):
+    """:func:`spread_forces` of Fⁿ = −∇Ẽ(Xⁿ) at Xⁿ; also Fⁿ and the stencil."""
     stencil = make_stencil(X, fluid.grid, fluid.kernel_width)
     F = system.forces(X, t)
-    f = spread(stencil, F, fluid.grid, fluid.kT if fluid.thermal else None)
-    return f, F, stencil
+    return spread_forces(fluid, stencil, F), F, stencil
 
 
 @jax.tree_util.register_dataclass
@@ -109,7 +113,7 @@ class ExplicitStepper:
         """(û^{n+1}, Γ[Ωⁿ]) of (3.52)–(3.60) with the forces ``F`` held over the step: the fluid's
         velocity and the points' displacement through it (the drift (3.32) and noise included)."""
         fluid, grid = self.fluid, self.fluid.grid
-        f = spread(stencil, F, grid, fluid.kT if fluid.thermal else None)
+        f = spread_forces(fluid, stencil, F)
         noise = draw_noise(self.coefficients, key, grid) if fluid.thermal else None
         u_next, omega_hat = fluid_step(self.coefficients, u_hat, to_spectral(f, grid), noise)
         return u_next, interpolate(stencil, to_physical(omega_hat, grid), grid)
@@ -138,7 +142,8 @@ MAX_ITERATIONS = 200  # Krylov iterations allowed per solve
 SLIP_NOISE_FRACTION = 0.03
 """The automatic number of slip substeps keeps each point's slip noise per substep,
 √(2k_BT δt/γ), at most this fraction of its length scale: the mean edge of the membrane, the
-kernel width c for solutes (docs/implicit.md: the measured bias at 12 %, 6 % and 3 % of the edge)."""
+kernel width c for solutes (docs/implicit.md: the measured bias at 11 %, 5.6 % and 2.8 % of the
+edge; the solutes' c is a choice by analogy, not measured)."""
 
 
 def automatic_slip_substeps(system: ImmersedSystem, X, kT: float, dt: float, kernel_width: float) -> int:
@@ -183,7 +188,14 @@ class ImplicitStepper(ExplicitStepper):
 
     @classmethod
     def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, tolerance: float = TOLERANCE,
-               max_iterations: int = MAX_ITERATIONS, slip_substeps: int = 1):
+               max_iterations: int = MAX_ITERATIONS, slip_substeps: Optional[int] = None, X=None):
+        """The step at Δt = ``dt``; without ``slip_substeps``, :func:`automatic_slip_substeps` at
+        ``X`` (required then)."""
+        if slip_substeps is None:
+            if X is None:
+                raise ValueError("ImplicitStepper.create: give slip_substeps, or X for the automatic number")
+            kT = fluid.kT if fluid.thermal else 0.0
+            slip_substeps = automatic_slip_substeps(system, X, kT, dt, fluid.kernel_width)
         if not (np.isfinite(tolerance) and 0 < tolerance < 1):
             raise ValueError(f"tolerance = {tolerance!r}: must be in (0, 1)")
         for name, value in (("max_iterations", max_iterations), ("slip_substeps", slip_substeps)):
@@ -218,7 +230,7 @@ class ImplicitStepper(ExplicitStepper):
 
     def step(self, state: State, key) -> State:
         """One split θ = ½ step with the key of this step."""
-        grid, t, n_sub = self.fluid.grid, state.step * self.dt, self.slip_substeps
+        grid, t, n_sub = self.fluid.grid, state.step * self.dt, self.slip_substeps  # t for every substep
         delta = self.dt / n_sub
         stencil = make_stencil(state.X, grid, self.fluid.kernel_width)
         F, minus_hessian = self.linearized_forces(state.X, t)
@@ -238,7 +250,7 @@ class ImplicitStepper(ExplicitStepper):
             0, n_sub, slip_substep, (state.X + dX, fluid_info.iterations, fluid_info.residual))
         previous = state.solver if state.solver is not None else self.init(state.X).solver
         stats = SolverStats(iterations, residual, jnp.maximum(previous.worst_residual, residual),
-                            previous.failures + (residual > self.tolerance))
+                            previous.failures + ~(residual <= self.tolerance))  # NaN counts as a failure
         return State(u_next + du, X, state.step + 1, stats)
 
 

@@ -2,8 +2,9 @@
 
 The implicit step (:class:`sibm.integrator.ImplicitStepper`) solves (I + ½Δt M H) ΔX = r with the
 operator known only through products (a Hessian–vector product and one fluid solve each). The
-unknowns are the immersed points' coordinates, a few thousand numbers, so the Krylov basis is
-kept whole (no restarts) and orthogonalized by classical Gram–Schmidt applied twice (CGS2,
+unknowns are the immersed points' coordinates, a few thousand numbers, so a basis of up to
+``max_iterations`` vectors is cheap to keep: no restarts (the solve fails if it has not converged
+by then), orthogonalized by classical Gram–Schmidt applied twice (CGS2,
 as accurate as modified Gram–Schmidt and one matrix product per pass). The residual is tracked by
 Givens rotations, so the loop stops at the first iteration whose residual meets the tolerance.
 
@@ -74,4 +75,6 @@ def gmres(apply: Callable, b, tolerance: float, max_iterations: int):
     triangle = jnp.where(used[:, None] & used[None, :], hessenberg[:m], jnp.eye(m, dtype=b.dtype))
     y = jax.scipy.linalg.solve_triangular(triangle, jnp.where(used, rhs[:m], 0.0), lower=False)
     x = (y @ basis[:m]).reshape(shape)
-    return x, SolverInfo(k, jnp.abs(rhs[k]) / safe_beta)
+    # a singular Hessenberg factor (the operator singular on the Krylov space) gives no solution
+    residual = jnp.where(jnp.all(jnp.isfinite(x)), jnp.abs(rhs[k]) / safe_beta, jnp.inf)
+    return x, SolverInfo(k, residual)
