@@ -30,12 +30,11 @@ from sibm.krylov import gmres
 
 class SolverStats(NamedTuple):
     """The implicit step's linear solves: the last step's Krylov iterations (all its solves) and
-    largest relative residual, and, since the state was made (``init``, a start or a resume), the
-    largest residual and the number of steps with a residual above the tolerance."""
+    largest relative residual, and the number of steps since the state was made (``init``, a start
+    or a resume) whose residual missed the tolerance."""
 
     iterations: jnp.ndarray  # int
     residual: jnp.ndarray  # float
-    worst_residual: jnp.ndarray  # float
     failures: jnp.ndarray  # int
 
 
@@ -207,18 +206,18 @@ class ImplicitStepper(ExplicitStepper):
 
     def init(self, X, u_hat=None) -> State:
         zero, zero_int = jnp.zeros((), jnp.float64), jnp.zeros((), jnp.int64)  # not weakly typed: as step returns
-        return super().init(X, u_hat)._replace(solver=SolverStats(zero_int, zero, zero, zero_int))
+        return super().init(X, u_hat)._replace(solver=SolverStats(zero_int, zero, zero_int))
+
+    def point_force_response(self, stencil, w):
+        """(Δû, ΔX): the fluid's velocity change and the points' displacement through it over the
+        step, in response to forces w at the points (spread, (3.52) and (3.59), interpolate)."""
+        grid = self.fluid.grid
+        du, omega_hat = force_response(self.coefficients, to_spectral(spread(stencil, w, grid), grid))
+        return du, interpolate(stencil, to_physical(omega_hat, grid), grid)
 
     def fluid_mobility(self, stencil):
-        """w ↦ Δt M_f w: the points' displacement through the fluid over the step in response to
-        forces w at them (spread, (3.59), interpolate), at the stencil's positions."""
-        grid = self.fluid.grid
-
-        def apply(w):
-            _, omega_hat = force_response(self.coefficients, to_spectral(spread(stencil, w, grid), grid))
-            return interpolate(stencil, to_physical(omega_hat, grid), grid)
-
-        return apply
+        """w ↦ Δt M_f w at the stencil's positions (:meth:`point_force_response`)."""
+        return lambda w: self.point_force_response(stencil, w)[1]
 
     def linearized_forces(self, X, t):
         """(F(X), v ↦ −H(X) v) with H the Hessian of Ẽ at time t."""
@@ -237,7 +236,7 @@ class ImplicitStepper(ExplicitStepper):
         key_fluid, key_points = jax.random.split(key)
         u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F, stencil)
         dX, fluid_info = self._solve(self.fluid_mobility(stencil), minus_hessian, dX_fluid)
-        du, _ = force_response(self.coefficients, to_spectral(spread(stencil, 0.5 * minus_hessian(dX), grid), grid))
+        du, _ = self.point_force_response(stencil, 0.5 * minus_hessian(dX))  # of F* − F
 
         def slip_substep(j, carry):
             X, iterations, worst = carry
@@ -249,7 +248,7 @@ class ImplicitStepper(ExplicitStepper):
         X, iterations, residual = jax.lax.fori_loop(
             0, n_sub, slip_substep, (state.X + dX, fluid_info.iterations, fluid_info.residual))
         previous = state.solver if state.solver is not None else self.init(state.X).solver
-        stats = SolverStats(iterations, residual, jnp.maximum(previous.worst_residual, residual),
+        stats = SolverStats(iterations, residual,
                             previous.failures + ~(residual <= self.tolerance))  # NaN counts as a failure
         return State(u_next + du, X, state.step + 1, stats)
 
