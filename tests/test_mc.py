@@ -22,11 +22,14 @@ from sibm.energy import ImmersedSystem, Term
 from sibm.grid import Grid
 from sibm.integrator import ExplicitStepper, Fluid, simulate
 from sibm.mc import (
+    DILATION_FACTOR,
     LEAPFROG_STEPS,
     STEP_FACTOR,
     MonteCarloStepper,
     acceptance_rate,
+    default_dilation_step,
     default_step_size,
+    dilation_kernel,
     hmc_kernel,
     hmc_sampler,
     largest_curvature,
@@ -48,11 +51,12 @@ def _z_family(m: int) -> float:
     return NormalDist().inv_cdf(1 - (1 - NormalDist().cdf(Z3)) / m)
 
 
-def _chain(energy, X0, key, n, observe, step_size, leapfrog_steps=LEAPFROG_STEPS, tune=False, block=50):
+def _chain(energy, X0, key, n, observe, step_size, leapfrog_steps=LEAPFROG_STEPS, tune=False, block=50,
+           step_scale=None):
     """(records of ``observe`` after each of n moves, acceptance fraction, ε): n/block blocks of one
     compiled :func:`hmc_sampler`, after tuning ε with it (pilot runs that also equilibrate) when
     ``tune``."""
-    sampler = hmc_sampler(energy, KT, block, leapfrog_steps, observe=observe)
+    sampler = hmc_sampler(energy, KT, block, leapfrog_steps, observe=observe, step_scale=step_scale)
     X = jnp.asarray(X0, dtype=jnp.float64)
     if tune:
         step_size, X = tune_step_size(sampler, X, jax.random.fold_in(key, 1), step_size)
@@ -79,19 +83,22 @@ def _pooled(series):
 # ---------------------------------------------------------------- exactness on Gaussians
 
 
-@pytest.mark.parametrize("factor, n_dimers", [(STEP_FACTOR, 20), (1.5, 3)])
-def test_dimer_springs_sample_the_boltzmann_gaussian(factor, n_dimers):
+@pytest.mark.parametrize("factor, n_dimers, step_scale", [(STEP_FACTOR, 20, False), (1.5, 3, False),
+                                                        (STEP_FACTOR, 20, True)])
+def test_dimer_springs_sample_the_boltzmann_gaussian(factor, n_dimers, step_scale):
     """Zero-rest-length springs (3.12), ½K|X_k − X_j|²: d = X_k − X_j is Gaussian with
     ⟨|d|²⟩ = 3k_BT/K and each component of variance k_BT/K (fourth moment 3(k_BT/K)²). At the
     default step and at three times it (ε√(2K/k_BT) up to 1.8, where the leapfrog without the
     Metropolis test would inflate the variance by 1/(1 − ε²K/2k_BT) ≥ 1.5): the test is exact
-    at any step size, only the acceptance changes."""
+    at any step size, only the acceptance changes. Also with per-point steps (``step_scale``
+    from 0.4 to 1, as the solutes' larger steps are used), which must not bias it either."""
     K, L = 1e5, 125.0
     system = _dimers(n_dimers, K, L)
     X0 = np.repeat(np.random.default_rng(0).uniform(0, L, size=(n_dimers, 3)), 2, axis=0)
     eps = default_step_size(system, X0, KT) * factor / STEP_FACTOR
+    scale = np.random.default_rng(10).uniform(0.4, 1.0, 2 * n_dimers) if step_scale else None
     records, rate, _ = _chain(system.energy, X0, jax.random.key(1), 6000,
-                              lambda X: minimum_image(X[0::2] - X[1::2], L), eps)
+                              lambda X: minimum_image(X[0::2] - X[1::2], L), eps, step_scale=scale)
     d = records[500:]  # (n, dimers, 3)
     var = KT / K
     for value, exact in ((np.sum(d**2, axis=-1), 3 * var), (d[..., 0] ** 2, var), (d[..., 0] ** 4, 3 * var**2)):
@@ -206,6 +213,33 @@ def test_membrane_area_is_gamma_distributed_162_vertices(kappa_b, kappa_s, leapf
     assert 0.6 < rate < 0.95, rate
 
 
+@pytest.mark.parametrize("kappa_b, kappa_s", [(0.0, 0.0), (5e6, 1e5)], ids=["tension", "tension+bending+shear"])
+def test_dilation_moves_sample_the_scale_exactly(kappa_b, kappa_s):
+    """A chain of dilation moves alone keeps the shape Y of the (thermally roughened) 42-vertex
+    membrane and samples its scale s from s^{3(N_v−1)−1} exp(−σA(Y)s²/k_BT) (bending and shear are
+    scale invariant, (2.11)): σA/k_BT ~ Gamma((3/2)(N_v − 1), 1) exactly, for any Y. A Jacobian
+    λ^{3N_v} instead of λ^{3(N_v−1)} would shift the mean by 1.5, which _check_gamma resolves; so
+    would a bending or shear energy that is not scale invariant."""
+    sim, sigma, n_v = _membrane(1, kappa_b, kappa_s)
+    X = jnp.asarray(sim.X0) + 2.0 * jax.random.normal(jax.random.key(11), sim.X0.shape)  # a rough shape
+    delta = default_dilation_step(sim.system, X, KT)
+    kernel = dilation_kernel(sim.system.energy, KT, delta)
+    run = jax.jit(lambda X, k: sample(kernel, X, k, 20000, lambda X: sigma * total_area(X, sim.system.mesh) / KT))
+    _, x, accepted = run(X, jax.random.key(12))
+    _check_gamma(np.asarray(x)[200:], n_v)
+    assert 0.3 < float(np.mean(accepted)) < 0.8, float(np.mean(accepted))
+
+
+def test_default_dilation_step_is_the_width_of_the_scale_density():
+    """For tension alone f(ℓ) = σA e^{2ℓ}/k_BT − 3(M − 1)ℓ, so f''(0) = 4σA/k_BT exactly."""
+    sim, sigma, _ = _membrane(1)
+    area = float(total_area(jnp.asarray(sim.X0), sim.system.mesh))
+    expected = DILATION_FACTOR / np.sqrt(4 * sigma * area / KT)
+    assert abs(default_dilation_step(sim.system, sim.X0, KT) / expected - 1) < 1e-9
+    with pytest.raises(ValueError, match="dilation step"):
+        default_dilation_step(ImmersedSystem(0, 2, mobility=jnp.ones(2)), np.eye(2, 3), KT)
+
+
 # ---------------------------------------------------------------- the stepper
 
 
@@ -236,7 +270,9 @@ def test_stepper_runs_through_simulate_reproducibly_and_continues_bit_for_bit(me
         assert np.array_equal(np.asarray(series), np.concatenate([first[name], second[name]])), name
     assert int(whole.step) == 24
     assert np.array_equal(np.asarray(records["time"]), np.arange(0, 24, 4) * sim.config.time.dt)
-    assert 0.5 < float(rate) < 1.0, float(rate)
+    assert 0.5 < float(rate.hmc) < 1.0, rate
+    assert stepper.dilation_step == default_dilation_step(sim.system, sim.X0, KT) > 0
+    assert 0.2 < float(rate.dilation) < 0.9, rate
     assert not np.array_equal(np.asarray(whole.X), np.asarray(state.X))  # it moved
     assert np.all(np.isfinite(np.asarray(records["pressure_jump"])))
     assert not np.any(np.asarray(records["temperature"]))
@@ -262,19 +298,25 @@ def test_stepper_samples_the_energy_at_the_time_of_its_step():
     stepper = MonteCarloStepper.create(fluid, system, 1.0, step_size=4 * np.sqrt(KT / 2e5), leapfrog_steps=3)
     before, rate_before = acceptance_rate(stepper, stepper.init(X0), jax.random.key(9), 5)
     _, rate_after = acceptance_rate(stepper, before, jax.random.key(9), 20)
-    assert float(rate_after) == 1.0 and float(rate_before) < 0.5
+    assert float(rate_after.hmc) == 1.0 and float(rate_before.hmc) < 0.5
+    assert stepper.dilation_step == 0 and float(rate_after.dilation) == 0  # no membrane: no dilation moves
 
 
 def test_create_checks_its_settings(membrane_stepper):
     sim, stepper = membrane_stepper
-    with pytest.raises(ValueError, match="give step_size"):
+    with pytest.raises(ValueError, match="give step_size and dilation_step"):
         MonteCarloStepper.create(sim.fluid, sim.system, 1.0)
+    with pytest.raises(ValueError, match="give step_size and dilation_step"):
+        MonteCarloStepper.create(sim.fluid, sim.system, 1.0, step_size=1.0)  # a membrane: the dilation default
     with pytest.raises(ValueError, match="thermal"):
         MonteCarloStepper.create(Fluid(sim.fluid.grid, 1.0, 1.0, KT, 1.0, thermal=False), sim.system, 1.0, step_size=1.0)
-    with pytest.raises(ValueError, match="step_size"):
-        MonteCarloStepper.create(sim.fluid, sim.system, 1.0, step_size=-1.0)
+    for bad in (dict(step_size=-1.0), dict(step_size=1.0, solute_step_size=0.0)):
+        with pytest.raises(ValueError, match=f"{list(bad)[-1]} = "):
+            MonteCarloStepper.create(sim.fluid, sim.system, 1.0, dilation_step=0.0, **bad)
+    with pytest.raises(ValueError, match="dilation_step = "):
+        MonteCarloStepper.create(sim.fluid, sim.system, 1.0, step_size=1.0, dilation_step=-0.1)
     with pytest.raises(ValueError, match="jitter"):
-        MonteCarloStepper.create(sim.fluid, sim.system, 1.0, step_size=1.0, jitter=1.0)
+        MonteCarloStepper.create(sim.fluid, sim.system, 1.0, step_size=1.0, jitter=1.0, dilation_step=0.0)
     assert stepper.step_size == default_step_size(sim.system, sim.X0, KT)
     leaves = jax.tree_util.tree_leaves(stepper)
     assert any(leaf is sim.system.mobility for leaf in leaves)  # the system is traced, not baked in
@@ -282,7 +324,9 @@ def test_create_checks_its_settings(membrane_stepper):
 
 def test_sibm_run_with_the_mc_scheme_gives_the_exact_mean_area(tmp_path):
     """`sibm run` with time.scheme = "mc" writes the usual run folder; its summary.json gives the
-    exact ⟨σA⟩ = (3/2)(N_v − 1) k_BT = 61.5 k_BT of the literal 42-vertex model (no fluid series)."""
+    exact ⟨σA⟩ = (3/2)(N_v − 1) k_BT = 61.5 k_BT of the literal 42-vertex model (no fluid series).
+    κ_s = 1e6: at 1e5 the equilibrium of this energy holds inverted triangles, and once dilation
+    moves made the chain mix faster the run's guard stopped it at move 6988 (seed 4)."""
     import json
 
     from sibm.cli import main
@@ -303,7 +347,7 @@ subdivisions = 1
 radius = {radius}
 sigma = {sigma!r}
 kappa_b = 5e6
-kappa_s = 1e5
+kappa_s = 1e6
 scale_entropy_correction = false
 [output]
 every = 4

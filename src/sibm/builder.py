@@ -132,7 +132,8 @@ def build(config: RunConfig) -> Simulation:
     X0 = np.concatenate([membrane, solutes])
     options = {}
     if cfg.time.scheme == "mc":
-        options = dict(step_size=cfg.mc.step_size, leapfrog_steps=cfg.mc.leapfrog_steps, jitter=cfg.mc.jitter, X=X0)
+        options = dict(step_size=cfg.mc.step_size, leapfrog_steps=cfg.mc.leapfrog_steps, jitter=cfg.mc.jitter,
+                       solute_step_size=cfg.mc.solute_step_size, dilation_step=cfg.mc.dilation_step, X=X0)
     if cfg.time.scheme == "implicit":
         options = dict(tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
                        slip_substeps=cfg.implicit.slip_substeps, X=X0)

@@ -12,6 +12,7 @@ import json
 import sys
 import traceback
 from pathlib import Path
+from typing import Optional
 
 from sibm.config import ConfigError, load_config
 
@@ -28,9 +29,57 @@ def _run(args):
 
 
 def _resume(args):
-    from sibm import runfolder
+    from sibm import runfolder, sweep
 
+    if sweep.is_sweep(Path(args.dir)):
+        if args.steps is not None:
+            raise ConfigError(f"--steps {args.steps}: a sweep resumes each point to its time.steps; resume a point's "
+                              "run folder (under runs/) to extend it")
+        return _sweep_exit(sweep.run_sweep(Path(args.dir), args.scheduler, args.workers, args.quiet))
+    if args.scheduler is not None or args.workers is not None:
+        raise ConfigError(f"{args.dir!r}: --scheduler and --workers are for sweep folders")
     return EXIT_CODES[runfolder.resume(Path(args.dir), args.steps, quiet=args.quiet).value]
+
+
+def _seeds(text: Optional[str], seed: int) -> list[int]:
+    """``--seeds N``: the config's seed and the N − 1 after it; ``--seeds a,b,c``: those."""
+    if text is None:
+        return [seed]
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--seeds {text!r}: a count N or a list of integer seeds a,b,c") from None
+    if len(values) == 1:
+        if values[0] < 1:
+            raise ConfigError(f"--seeds {text!r}: a count must be ≥ 1")
+        return [seed + i for i in range(values[0])]
+    if len(set(values)) != len(values) or min(values) < 0:
+        raise ConfigError(f"--seeds {text!r}: seeds must be distinct and ≥ 0")
+    return values
+
+
+def _sweep(args):
+    from sibm import sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: must be ≥ 1")
+    if args.workers is not None and args.scheduler is not None:
+        raise ConfigError("--workers sizes the local cluster; with --scheduler the cluster has its own workers")
+    varied = [sweep.parse_vary(v) for v in args.vary] + [sweep.parse_vary_log(v) for v in args.vary_log]
+    if not varied and args.seeds is None:
+        raise ConfigError("sibm sweep: give at least one --vary KEY=v1,v2,..., --vary-log KEY=start:stop:num or --seeds")
+    config = load_config(args.config, args.set)
+    out = Path(args.out) if args.out else Path("sweeps") / Path(args.config).stem
+    sweep.plan(config, varied, _seeds(args.seeds, config.seed), out)
+    return _sweep_exit(sweep.run_sweep(out, args.scheduler, args.workers, args.quiet))
+
+
+def _sweep_exit(outcomes: dict) -> int:
+    """0 when every point is done; 130 when one was interrupted; else 1 (diverged or failed)."""
+    values = set(outcomes.values())
+    if values <= {"done"}:
+        return EXIT_OK
+    return EXIT_INTERRUPTED if "interrupted" in values else EXIT_DIVERGED
 
 
 def _check(args):
@@ -141,15 +190,21 @@ def _check_monte_carlo(sim, state, probe_steps: int) -> int:
     from sibm.mc import acceptance_rate
 
     st = sim.stepper
-    print(f"monte carlo: exact HMC of exp(−Ẽ/k_BT), step size {st.step_size:.4g} nm, {st.leapfrog_steps} leapfrog "
-          f"steps, jitter {st.jitter:g} (no stability limit: a too large step only lowers the acceptance)")
+    dilation = (f"; then a dilation move, ln λ within ±{st.dilation_step:.3g}" if st.dilation_step > 0
+                else "; no dilation moves")
+    print(f"monte carlo: exact HMC of exp(−Ẽ/k_BT), step size {st.step_size:.4g} nm (solutes {st.solute_step_size:.4g} "
+          f"nm), {st.leapfrog_steps} leapfrog steps, jitter {st.jitter:g}{dilation} (no stability limit: a too large "
+          "step only lowers the acceptance)")
     if probe_steps == 0:
         return EXIT_OK
     _, rate = acceptance_rate(st, state, sim.key, probe_steps)
-    rate = float(rate)
-    advice = "" if 0.3 <= rate <= 0.95 else "  (aim for 0.6–0.9: set mc.step_size, docs/mc.md)"
-    print(f"monte carlo: acceptance {rate:.3g} over {probe_steps} moves{advice}")
-    return EXIT_OK if rate > 0 else EXIT_UNSTABLE
+    hmc, dilation = float(rate.hmc), float(rate.dilation)
+    advice = "" if 0.3 <= hmc <= 0.95 else "  (aim for 0.6–0.9: set mc.step_size, docs/mc.md)"
+    print(f"monte carlo: HMC acceptance {hmc:.3g} over {probe_steps} moves{advice}")
+    if st.dilation_step > 0:
+        advice = "" if 0.2 <= dilation <= 0.9 else "  (aim for 0.3–0.7: set mc.dilation_step, docs/mc.md)"
+        print(f"monte carlo: dilation acceptance {dilation:.3g}{advice}")
+    return EXIT_OK if hmc > 0 else EXIT_UNSTABLE
 
 
 def _check_vesicle(sim) -> bool:
@@ -198,9 +253,18 @@ def _rate_limit(est) -> str:
 
 
 def _plot(args):
-    from sibm.plots import plot_run
+    from sibm.plots import plot_run, plot_sweep
+    from sibm.sweep import is_sweep
 
     folder = Path(args.dir)
+    if is_sweep(folder):
+        try:
+            paths = plot_sweep(folder)
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+        for path in paths:
+            print(f"wrote {path}")
+        return EXIT_OK
     if not (folder / "trajectory.h5").exists():
         raise ConfigError(f"{str(folder)!r}: no trajectory.h5 to plot")
     try:
@@ -300,6 +364,10 @@ def parser():
             q.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a key")
         q.add_argument("--quiet", action="store_true", help="no progress display")
 
+    def cluster_options(q):
+        q.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: a local cluster)")
+        q.add_argument("--workers", type=int, help="processes of the local cluster (default: half the cores, at least 1)")
+
     q = sub.add_parser("run", help="run a configuration into a run folder")
     common(q)
     q.add_argument("--out", help="run folder (default runs/<config name>)")
@@ -309,12 +377,22 @@ def parser():
     q.add_argument("--probe-steps", type=int, default=20, metavar="N",
                    help="thermal steps run before a second stability estimate (default 20; 0: none)")
     q.set_defaults(func=_check)
-    q = sub.add_parser("resume", help="continue a run from its last checkpoint")
+    q = sub.add_parser("resume", help="continue a run from its last checkpoint, or a sweep where it stopped")
     q.add_argument("dir")
     q.add_argument("--steps", type=int, help="run this many more steps (default: up to time.steps)")
     common(q, config=False)
+    cluster_options(q)
     q.set_defaults(func=_resume)
-    q = sub.add_parser("plot", help="make the figure for a run folder")
+    q = sub.add_parser("sweep", help="one run per value of the varied keys (and per seed), on Dask (docs/sweep.md)")
+    common(q)
+    q.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...", help="values of a config key")
+    q.add_argument("--vary-log", action="append", default=[], metavar="KEY=START:STOP:NUM",
+                   help="NUM values from START to STOP equally spaced in log")
+    q.add_argument("--seeds", metavar="N|A,B,...", help="N seeds from the config's, or these seeds (default: the config's)")
+    q.add_argument("--out", help="sweep folder (default sweeps/<config name>)")
+    cluster_options(q)
+    q.set_defaults(func=_sweep)
+    q = sub.add_parser("plot", help="make the figure for a run folder or a sweep folder")
     q.add_argument("dir")
     q.set_defaults(func=_plot)
     q = sub.add_parser("theory", help="theoretical equilibrium radius, volume and pressure (4.19)-(4.20), and of dimers")

@@ -52,7 +52,7 @@ class TimeConfig(_Section):
     scheme: Literal["explicit", "implicit", "mc"] = Field(
         "explicit", description="'explicit': the SIBM step (3.55)–(3.62) (docs/coupling.md); 'implicit': the same "
         "step with the midpoint forces of the linearized energy, stable for stiff membranes (docs/implicit.md); "
-        "'mc': exact Monte Carlo samples of exp(−Ẽ/k_BT), no fluid, one HMC move per step (docs/mc.md)")
+        "'mc': exact Monte Carlo samples of exp(−Ẽ/k_BT), no fluid, one HMC move and, with a membrane, one dilation move per step (docs/mc.md)")
 
 
 class FluidConfig(_Section):
@@ -105,6 +105,13 @@ class MonteCarloConfig(_Section):
     leapfrog_steps: Int64 = Field(10, ge=1, description="HMC leapfrog steps L per move (1 is MALA)")
     jitter: float = Field(0.2, ge=0, lt=1, description="each move's step is drawn from ε(1 ± jitter), against "
                           "resonances of εL with stiff modes")
+    solute_step_size: Optional[float] = Field(None, gt=0, description="HMC leapfrog step of the solutes, nm; "
+                                              "default mc.step_size (solutes feel only the soft wall and springs, so "
+                                              "they may take larger steps than stiff membrane vertices)")
+    dilation_step: Optional[float] = Field(None, ge=0, description="half-width δ of ln λ in the dilation move that "
+                                           "scales all points about their centroid after each HMC move; default "
+                                           "2/f''^½ for a membrane (f the −log density of ln λ at the initial "
+                                           "positions) and 0, no dilation moves, without one (docs/mc.md)")
 
 
 class ImplicitConfig(_Section):

@@ -264,7 +264,8 @@ def schemes() -> dict:
 
 def make_stepper(fluid: Fluid, system: ImmersedSystem, dt: float, scheme: str = "explicit", **options):
     """The step of ``scheme`` for this fluid and system at time step ``dt`` (the one place Δt
-    enters), with the scheme's ``options`` (for "mc": step_size, leapfrog_steps, jitter, X)."""
+    enters), with the scheme's ``options`` (for "mc": step_size, leapfrog_steps, jitter,
+    solute_step_size, dilation_step, X)."""
     known = schemes()
     if scheme not in known:
         raise ValueError(f"scheme = {scheme!r}: must be one of {tuple(known)}")

@@ -60,7 +60,7 @@ fluid is not sampled (û = 0 throughout) and the "time" of step n is n·Δt, a s
 
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Callable, ClassVar
+from typing import Callable, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -91,17 +91,20 @@ def _check_settings(leapfrog_steps: int, jitter: float):
 
 
 def hmc_kernel(energy: Callable, kT: float, step_size, leapfrog_steps: int = LEAPFROG_STEPS,
-               jitter: float = JITTER) -> Callable:
+               jitter: float = JITTER, step_scale=None) -> Callable:
     """One exact HMC move for the density exp(−energy(X)/kT): a pure ``(X, key) -> (X_new,
-    accepted)``, ``energy(X) -> scalar``. ``leapfrog_steps`` = 1 is MALA."""
+    accepted)``, ``energy(X) -> scalar``. ``leapfrog_steps`` = 1 is MALA. ``step_scale`` (M,)
+    multiplies the step of each point (the leapfrog of the variables X_i/s_i with identity mass, a
+    constant linear change of variables, so the chain stays exact); None is 1 for all."""
     _check_settings(leapfrog_steps, jitter)
     potential = jax.value_and_grad(lambda X: energy(X) / kT)
+    scale = 1.0 if step_scale is None else jnp.asarray(step_scale, dtype=jnp.float64)[:, None]
 
     def kernel(X, key):
         key_p, key_eps, key_accept = jax.random.split(key, 3)
         U0, g = potential(X)
         p0 = jax.random.normal(key_p, X.shape, X.dtype)
-        eps = step_size * (1.0 + jitter * jax.random.uniform(key_eps, (), X.dtype, -1.0, 1.0))
+        eps = scale * step_size * (1.0 + jitter * jax.random.uniform(key_eps, (), X.dtype, -1.0, 1.0))
 
         def leapfrog(_, carry):  # p is half a step behind x: drift, then a full kick
             x, p, _, _ = carry
@@ -119,6 +122,57 @@ def hmc_kernel(energy: Callable, kT: float, step_size, leapfrog_steps: int = LEA
     return kernel
 
 
+DILATION_FACTOR = 2.0
+"""c of the default dilation step δ = c·f''(0)^{-½} (:func:`default_dilation_step`)."""
+
+
+def dilation_kernel(energy: Callable, kT: float, dilation_step) -> Callable:
+    """One exact dilation move for exp(−energy(X)/kT): ``(X, key) -> (X_new, accepted)``.
+
+    All M points are scaled about their centroid c, X' = c + λ(X − c), with ln λ uniform in
+    (−δ, δ), a proposal symmetric in ln λ. The map keeps c and scales the 3(M − 1) relative
+    coordinates, so its Jacobian is λ^{3(M−1)} and the Metropolis ratio is
+    λ^{3(M−1)} exp(−ΔẼ/k_BT). The membrane's area is its slow variable under HMC (docs/mc.md);
+    bending (2.4) and shear (2.9) are scale invariant (2.11), so this move changes only the
+    tension, the scale-entropy term and the solutes' wall energy, and large moves are accepted."""
+
+    def kernel(X, key):
+        key_scale, key_accept = jax.random.split(key)
+        log_scale = dilation_step * jax.random.uniform(key_scale, (), X.dtype, -1.0, 1.0)
+        center = jnp.mean(X, axis=0)
+        Y = center + jnp.exp(log_scale) * (X - center)
+        log_ratio = 3 * (X.shape[0] - 1) * log_scale - (energy(Y) - energy(X)) / kT
+        log_ratio = jnp.where(jnp.isfinite(log_ratio), log_ratio, -jnp.inf)
+        accepted = jnp.log(jax.random.uniform(key_accept, (), X.dtype)) < log_ratio
+        return jnp.where(accepted, Y, X), accepted
+
+    return kernel
+
+
+@jax.jit
+def _dilation_curvature(system: ImmersedSystem, X, t, kT):
+    M = X.shape[0]
+    center = jnp.mean(X, axis=0)
+
+    def f(log_scale):  # −ln of the density of ln λ along the dilation of X
+        return system.energy(center + jnp.exp(log_scale) * (X - center), t) / kT - 3 * (M - 1) * log_scale
+
+    return jax.grad(jax.grad(f))(0.0)
+
+
+def default_dilation_step(system: ImmersedSystem, X, kT: float, t: float = 0.0,
+                          factor: float = DILATION_FACTOR) -> float:
+    """δ = factor·f''(0)^{-½}: f(ℓ) = Ẽ(c + e^ℓ(X − c))/k_BT − 3(M − 1)ℓ is minus the log density
+    of ln λ for the dilations of X (:func:`dilation_kernel`), so f''^{-½} is the width of that
+    density where it is locally Gaussian (for tension alone, f'' = 4σA/k_BT)."""
+    X = jnp.asarray(X, dtype=jnp.float64).reshape(-1, 3)
+    curvature = float(_dilation_curvature(system, X, t, kT))
+    if not np.isfinite(curvature) or curvature <= 0:
+        raise ValueError(f"the energy along the dilation of X has curvature {curvature!r}: no default "
+                         "dilation step, give dilation_step (0 turns the move off)")
+    return factor / float(np.sqrt(curvature))
+
+
 def sample(kernel: Callable, X, key, n_steps: int, observe: Callable = lambda X: X):
     """``n_steps`` moves of ``kernel`` from X with keys ``fold_in(key, i)``: returns (final X,
     ``observe(X)`` after every move stacked, accepted flags (n_steps,)). Jit it by closing over
@@ -133,7 +187,7 @@ def sample(kernel: Callable, X, key, n_steps: int, observe: Callable = lambda X:
 
 
 def hmc_sampler(energy: Callable, kT: float, moves: int, leapfrog_steps: int = LEAPFROG_STEPS,
-                jitter: float = JITTER, observe: Callable = lambda X: None) -> Callable:
+                jitter: float = JITTER, observe: Callable = lambda X: None, step_scale=None) -> Callable:
     """A compiled block of ``moves`` HMC moves with the step size as an argument:
     ``(X, key, step_size) -> (X, records, accepted)`` as :func:`sample`. One program serves the
     pilot runs of :func:`tune_step_size` and the chain after them (call it block after block,
@@ -142,7 +196,7 @@ def hmc_sampler(energy: Callable, kT: float, moves: int, leapfrog_steps: int = L
 
     @jax.jit
     def run(X, key, step_size):
-        return sample(hmc_kernel(energy, kT, step_size, leapfrog_steps, jitter), X, key, moves, observe)
+        return sample(hmc_kernel(energy, kT, step_size, leapfrog_steps, jitter, step_scale), X, key, moves, observe)
 
     return run
 
@@ -209,13 +263,23 @@ def _static(**kw):
     return field(metadata=dict(static=True), **kw)
 
 
+class Acceptance(NamedTuple):
+    """Whether (or how often) each part of a Monte Carlo step was accepted."""
+
+    hmc: jax.Array
+    dilation: jax.Array  # False (0) when the step has no dilation move
+
+
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class MonteCarloStepper:
-    """HMC sampling of exp(−Ẽ/k_BT) behind the stepper interface of
+    """Exact sampling of exp(−Ẽ/k_BT) behind the stepper interface of
     :class:`sibm.integrator.ExplicitStepper`: ``step(state, key)`` is one HMC move of X at time
-    ``state.step·dt``; û stays zero. ``coefficients`` are the fluid's, for observables of the
-    force density such as the pressure (3.49) (:func:`sibm.observables.pressure_field`)."""
+    ``state.step·dt`` (membrane vertices at step ``step_size``, solutes at ``solute_step_size``),
+    then, when ``dilation_step`` > 0, one dilation move (:func:`dilation_kernel`); û stays zero.
+    Each kernel keeps the Gibbs distribution, so their composition does. ``coefficients`` are the
+    fluid's, for observables of the force density such as the pressure (3.49)
+    (:func:`sibm.observables.pressure_field`)."""
 
     scheme: ClassVar[str] = "mc"
     fluid: Fluid = _static()
@@ -223,25 +287,40 @@ class MonteCarloStepper:
     step_size: float = _static()
     leapfrog_steps: int = _static(default=LEAPFROG_STEPS)
     jitter: float = _static(default=JITTER)
+    solute_step_size: float = _static(default=None)
+    dilation_step: float = _static(default=0.0)
     coefficients: FluidCoefficients = None
     system: ImmersedSystem = None
 
     @classmethod
     def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, step_size=None,
-               leapfrog_steps: int = LEAPFROG_STEPS, jitter: float = JITTER, X=None):
-        """The sampler at k_BT = ``fluid.kT``; without ``step_size``, :func:`default_step_size` at
-        ``X`` (required then). ``fluid.thermal`` = False has no Gibbs distribution to sample."""
+               leapfrog_steps: int = LEAPFROG_STEPS, jitter: float = JITTER, solute_step_size=None,
+               dilation_step=None, X=None):
+        """The sampler at k_BT = ``fluid.kT``. Without ``step_size``, :func:`default_step_size` at
+        ``X`` (required then); without ``solute_step_size``, ``step_size``; without
+        ``dilation_step``, :func:`default_dilation_step` at ``X`` when the system has a membrane
+        and 0 (no dilation moves) when it has none. ``fluid.thermal`` = False has no Gibbs
+        distribution to sample."""
         if not fluid.thermal:
             raise ValueError("fluid.thermal = false: Monte Carlo samples the thermal equilibrium, it needs k_BT > 0")
+        needs_X = step_size is None or (dilation_step is None and system.n_membrane > 0)
+        if needs_X and X is None:
+            raise ValueError("MonteCarloStepper.create: give step_size and dilation_step, or X for their defaults")
         if step_size is None:
-            if X is None:
-                raise ValueError("MonteCarloStepper.create: give step_size, or X for the default step size")
             step_size = default_step_size(system, X, fluid.kT)
-        if not np.isfinite(step_size) or step_size <= 0:
-            raise ValueError(f"step_size = {step_size!r}: must be positive")
+        if solute_step_size is None:
+            solute_step_size = step_size
+        if dilation_step is None:
+            dilation_step = default_dilation_step(system, X, fluid.kT) if system.n_membrane else 0.0
+        for name, value in (("step_size", step_size), ("solute_step_size", solute_step_size)):
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} = {value!r}: must be positive")
+        if not np.isfinite(dilation_step) or dilation_step < 0:
+            raise ValueError(f"dilation_step = {dilation_step!r}: must be ≥ 0 (0: no dilation moves)")
         _check_settings(leapfrog_steps, jitter)
         coefficients = fluid_coefficients(fluid.grid, fluid.rho, fluid.mu, fluid.kT, dt)
-        return cls(fluid, float(dt), float(step_size), int(leapfrog_steps), float(jitter), coefficients, system)
+        return cls(fluid, float(dt), float(step_size), int(leapfrog_steps), float(jitter), float(solute_step_size),
+                   float(dilation_step), coefficients, system)
 
     def init(self, X, u_hat=None) -> State:
         """Points at ``X`` (M, 3); û = 0 whatever ``u_hat`` (the fluid is not sampled)."""
@@ -250,17 +329,26 @@ class MonteCarloStepper:
 
     def kernel(self, t) -> Callable:
         """The HMC move ``(X, key) -> (X_new, accepted)`` for Ẽ at time t."""
+        step_scale = None
+        if self.solute_step_size != self.step_size:
+            step_scale = np.concatenate([np.ones(self.system.n_membrane),
+                                         np.full(self.system.n_solutes, self.solute_step_size / self.step_size)])
         return hmc_kernel(lambda X: self.system.energy(X, t), self.fluid.kT, self.step_size,
-                          self.leapfrog_steps, self.jitter)
+                          self.leapfrog_steps, self.jitter, step_scale)
 
     def force_density(self, X, t):
         """:func:`sibm.integrator.force_density` of this fluid and system (for the observables)."""
         return force_density(self.fluid, self.system, X, t)
 
     def move(self, state: State, key):
-        """(next state, accepted) of one HMC move."""
-        X, accepted = self.kernel(state.step * self.dt)(state.X, key)
-        return State(state.u_hat, X, state.step + 1), accepted
+        """(next state, :class:`Acceptance`) of one step: the HMC move, then the dilation move."""
+        t = state.step * self.dt
+        X, accepted = self.kernel(t)(state.X, key)
+        dilated = jnp.asarray(False)
+        if self.dilation_step > 0:
+            X, dilated = dilation_kernel(lambda X: self.system.energy(X, t), self.fluid.kT, self.dilation_step)(
+                X, jax.random.fold_in(key, 1))
+        return State(state.u_hat, X, state.step + 1), Acceptance(accepted, dilated)
 
     def step(self, state: State, key) -> State:
         return self.move(state, key)[0]
@@ -269,12 +357,13 @@ class MonteCarloStepper:
 @partial(jax.jit, static_argnames="n_steps")
 def acceptance_rate(stepper: MonteCarloStepper, state: State, key, n_steps: int):
     """``n_steps`` steps with the keys of :func:`sibm.integrator.advance` (``fold_in(key, step)``,
-    so the final state is the same as advance's): returns (final state, accepted fraction)."""
+    so the final state is the same as advance's): returns (final state, :class:`Acceptance` of
+    the accepted fractions)."""
 
     def body(_, carry):
         s, count = carry
         s, accepted = stepper.move(s, jax.random.fold_in(key, s.step))
-        return s, count + accepted
+        return s, jnp.stack(accepted) + count
 
-    state, count = jax.lax.fori_loop(0, n_steps, body, (state, jnp.asarray(0, dtype=jnp.int64)))
-    return state, count / n_steps
+    state, count = jax.lax.fori_loop(0, n_steps, body, (state, jnp.zeros(2, dtype=jnp.int64)))
+    return state, Acceptance(*(count / n_steps))

@@ -75,3 +75,62 @@ def plot_run(folder: Path) -> list[Path]:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return [path]
+
+
+def plot_sweep(folder: Path) -> list[Path]:
+    """A sweep folder (:mod:`sibm.sweep`): the summary mean ± SE of the effective radius (or, in
+    a sweep without a membrane, of the first series) against the first varied key, one line per
+    combination of the other keys (mean over seeds); for dimer spring stiffness, the dimer theory
+    R(K) and its two plateaus (4.19) with N_p and N_p/2 (hard wall, docs/theory.md)."""
+    import json
+    import tomllib
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sibm import sweep
+    from sibm.config import parse_config
+
+    folder = Path(folder)
+    spec = sweep.read_spec(folder)
+    config = parse_config(tomllib.loads(spec["config"]))
+    results_path = folder / sweep.RESULTS_JSON
+    results = json.loads(results_path.read_text()) if results_path.exists() else {"by_value": []}
+    keys = [k for k, _ in spec["vary"]]
+    if not keys:
+        raise ValueError(f"{str(folder)!r}: a sweep over seeds only has no axis to plot; see its results.csv")
+    columns = [c for entry in results["by_value"] for c in entry if c.endswith(".mean")]
+    quantity = "radius" if "radius.mean" in columns else (columns[0][: -len(".mean")] if columns else "radius")
+    x_key, others = keys[0], keys[1:]
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    lines = {}
+    for entry in results["by_value"]:
+        if f"{quantity}.mean" in entry:
+            lines.setdefault(tuple(entry[k] for k in others), []).append(entry)
+    x_values = [v for v in spec["vary"][0][1] if isinstance(v, (int, float))]
+    log_x = len(x_values) == len(spec["vary"][0][1]) and min(x_values) > 0 and max(x_values) / min(x_values) > 20
+    for combo, entries in sorted(lines.items(), key=lambda item: str(item[0])):
+        entries.sort(key=lambda e: e[x_key])
+        label = ", ".join(f"{k} = {v}" for k, v in zip(others, combo)) or "simulation"
+        ax.errorbar([e[x_key] for e in entries], [e[f"{quantity}.mean"] for e in entries],
+                    yerr=[e[f"{quantity}.stderr"] for e in entries], fmt="o", capsize=3, label=label)
+    if x_key == "solutes.spring_k" and config.solutes.dimers and config.membrane.enabled and log_x:
+        n, kT, sigma = config.solutes.count, config.kT, config.membrane.sigma
+        K = np.geomspace(min(x_values) / 3, max(x_values) * 3, 200)
+        ax.plot(K, [theory.dimer_equilibrium_radius(n // 2, k, kT, sigma) for k in K], "k-", lw=1,
+                label=f"{n // 2} dimers, hard wall (docs/theory.md)")
+        for count, style in ((n, ":"), (n // 2, "--")):
+            ax.axhline(theory.equilibrium_radius(count, kT, sigma), color="0.5", ls=style, lw=0.8,
+                       label=f"(4.19), N_p = {count}")
+    if log_x:
+        ax.set_xscale("log")
+    ax.set(xlabel=x_key, ylabel=f"{quantity} (summary mean ± SE)")
+    ax.set_title(f"{folder.name}: {len(spec['points'])} points, {len(spec['seeds'])} seed(s) each", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = folder / "sweep.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]

@@ -15,6 +15,7 @@ step where it was seen, and carries the last state that passed the check and eve
 
 import signal
 import sys
+import threading
 import time
 from enum import Enum
 from typing import Callable, NamedTuple, Optional, Sequence
@@ -220,13 +221,17 @@ class RunProgress(NamedTuple):
 
 
 class Interrupt:
-    """SIGINT sets a flag; the run loop stops after the block in progress (its checkpoint is written)."""
+    """SIGINT sets a flag; the run loop stops after the block in progress (its checkpoint is written).
+    Off the main thread (a run inside a Dask worker, :mod:`sibm.sweep`) Python cannot catch
+    signals: there the run's process is stopped by its owner and resumes from its last checkpoint."""
 
     def __init__(self):
         self.requested = False
 
     def __enter__(self):
-        self.previous = signal.signal(signal.SIGINT, self._handle)
+        self.installed = threading.current_thread() is threading.main_thread()
+        if self.installed:
+            self.previous = signal.signal(signal.SIGINT, self._handle)
         return self
 
     def _handle(self, *_):
@@ -234,7 +239,8 @@ class Interrupt:
         print("interrupt: finishing the current block and writing a checkpoint", file=sys.stderr, flush=True)
 
     def __exit__(self, *exc):
-        signal.signal(signal.SIGINT, self.previous)
+        if self.installed:
+            signal.signal(signal.SIGINT, self.previous)
 
 
 def run_loop(sim, progress: RunProgress, target_step: int, writers: Sequence, interrupt: Interrupt,

@@ -1,0 +1,132 @@
+"""`sibm sweep` (sibm.sweep): the points of a sweep, each an ordinary run folder that is bit for bit
+`sibm run` with the point's overrides; a stopped sweep continues (finished points skipped,
+interrupted ones resumed bit for bit); bad input refused before anything runs; results and plot."""
+
+import json
+import shutil
+import threading
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from sibm import io, runfolder, sweep
+from sibm.cli import main
+from sibm.config import ConfigError, load_config
+
+pytest.importorskip("distributed")
+
+TINY = Path(__file__).parent.parent / "examples" / "tiny.toml"
+
+
+def test_points_are_the_product_of_the_values_and_seeds():
+    key, values = sweep.parse_vary("solutes.spring_k=1e-1, 1,10")
+    assert key == "solutes.spring_k" and values == [0.1, 1, 10]
+    assert sweep.parse_vary_log("solutes.spring_k=0.1:1000:5")[1] == [0.1, 1.0, 10.0, 100.0, 1000.0]
+    pts = sweep.points([("solutes.count", [3, 6]), ("fluid.mu", [1.0, 2.0])], [4, 5])
+    assert len(pts) == 8 and len({p.name for p in pts}) == 8
+    assert pts[0].values == {"solutes.count": 3, "fluid.mu": 1.0, "seed": 4}
+    assert pts[0].overrides == ("solutes.count=3", "fluid.mu=1.0", "seed=4")
+    assert pts[-1].values == {"solutes.count": 6, "fluid.mu": 2.0, "seed": 5}
+    assert [p.values["seed"] for p in pts[:2]] == [4, 5]  # seeds vary fastest, the first key slowest
+    for bad, match in (("solutes.count", "expected section.key=values"), ("seed=1,2", "--seeds"),
+                       ("solutes.count=", "no values")):
+        with pytest.raises(ConfigError, match=match):
+            sweep.parse_vary(bad)
+    for bad in ("k=1:10", "k=0:10:3", "k=1:10:1", "k=a:b:c"):
+        with pytest.raises(ConfigError, match="--vary-log"):
+            sweep.parse_vary_log(bad)
+    with pytest.raises(ConfigError, match="varied twice"):
+        sweep.points([("solutes.count", [3]), ("solutes.count", [4])], [0])
+
+
+def _series(folder: Path) -> dict:
+    with h5py.File(folder / io.TRAJECTORY, "r") as f:
+        out = {f"series/{k}": f["series"][k][()] for k in f["series"]}
+        out.update({f"snapshots/{k}": f["snapshots"][k][()] for k in f["snapshots"]})
+    return out
+
+
+def _assert_same_run(a: Path, b: Path):
+    x, y = _series(a), _series(b)
+    assert x.keys() == y.keys()
+    for name in x:
+        assert np.array_equal(x[name], y[name]), name
+
+
+def test_sweep_runs_each_point_as_sibm_run_and_continues_where_it_stopped(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    args = ["sweep", str(TINY), "--vary", "solutes.count=3,6", "--seeds", "2", "--out", str(out), "--workers", "2"]
+    assert main(args) == 0
+    spec = json.loads((out / sweep.SWEEP).read_text())
+    names = [p["name"] for p in spec["points"]]
+    assert names == ["000_count=3_seed=1", "001_count=3_seed=2", "002_count=6_seed=1", "003_count=6_seed=2"]
+    # each point is the plain run of its overrides, bit for bit
+    for point in spec["points"]:
+        alone = tmp_path / f"alone-{point['name']}"
+        runfolder.start(load_config(TINY, point["overrides"]), alone, quiet=True)
+        _assert_same_run(out / "runs" / point["name"], alone)
+    results = json.loads((out / sweep.RESULTS_JSON).read_text())
+    assert [r["outcome"] for r in results["runs"]] == ["done"] * 4
+    row = results["runs"][1]
+    summary = json.loads((out / "runs" / names[1] / io.SUMMARY).read_text())
+    assert row["solutes.count"] == 3 and row["seed"] == 2
+    assert row["temperature.mean"] == summary["temperature"]["mean"]
+    group = [g for g in results["by_value"] if g["solutes.count"] == 3][0]
+    assert group["runs"] == 2
+    means = [results["runs"][i]["temperature.mean"] for i in (0, 1)]
+    ses = [results["runs"][i]["temperature.stderr"] for i in (0, 1)]
+    assert group["temperature.mean"] == pytest.approx(np.mean(means), rel=1e-14)
+    assert group["temperature.stderr"] == pytest.approx(np.hypot(*ses) / 2, rel=1e-14)
+    csv_lines = (out / sweep.RESULTS_CSV).read_text().splitlines()
+    assert len(csv_lines) == 5 and csv_lines[0].startswith("name,solutes.count,seed,outcome,")
+
+    # stop it: point 1 as if killed one block before its end (its newest checkpoint lost), point 3
+    # never started; the rest are done and must not run again
+    reference = tmp_path / "reference"
+    shutil.copytree(out / "runs" / names[1], reference)
+    (out / "runs" / names[1] / io.CHECKPOINT).unlink()
+    shutil.rmtree(out / "runs" / names[3])
+    done_before = (out / "runs" / names[0] / io.TRAJECTORY).stat().st_mtime_ns
+    assert sweep.point_state(out / "runs" / names[1]) == "unfinished"
+    capsys.readouterr()
+    assert main(["resume", str(out), "--workers", "2"]) == 0
+    assert "4 points, 2 ended before, 2 to run" in capsys.readouterr().err
+    assert (out / "runs" / names[0] / io.TRAJECTORY).stat().st_mtime_ns == done_before
+    _assert_same_run(out / "runs" / names[1], reference)
+    _assert_same_run(out / "runs" / names[3], tmp_path / f"alone-{names[3]}")
+    assert main(args) == 0  # the same command again: nothing to run
+    assert "0 to run" in capsys.readouterr().err
+
+    # a different sweep in the same folder is refused; the plot is drawn
+    assert main(["sweep", str(TINY), "--vary", "solutes.count=3,7", "--out", str(out)]) == 2
+    assert "holds a different sweep" in capsys.readouterr().err
+    assert main(["plot", str(out)]) == 0
+    assert (out / "sweep.png").stat().st_size > 0
+
+
+def test_bad_sweeps_are_refused_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "bad"
+    assert main(["sweep", str(TINY), "--vary", "solutes.count=3,-1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "sweep point 001_count=-1_seed=1" in err and "solutes.count" in err
+    assert not out.exists()
+    for extra, match in ((["--seeds", "0"], "--seeds"), (["--seeds", "1,1"], "distinct"), ([], "at least one --vary"),
+                         (["--seeds", "2", "--workers", "0"], "--workers")):
+        assert main(["sweep", str(TINY), "--out", str(out)] + extra) == 2
+        assert match in capsys.readouterr().err
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("")
+    assert main(["sweep", str(TINY), "--seeds", "2", "--out", str(tmp_path / "full")]) == 2
+    assert "not a sweep" in capsys.readouterr().err
+
+
+def test_a_run_can_start_off_the_main_thread(tmp_path):
+    """Dask runs each point in a worker thread, where Python cannot install a SIGINT handler."""
+    outcome = {}
+    worker = threading.Thread(target=lambda: outcome.setdefault(
+        "value", runfolder.start(load_config(TINY, ["time.steps=10"]), tmp_path / "run", quiet=True)))
+    worker.start()
+    worker.join()
+    assert outcome["value"].value == "done"
