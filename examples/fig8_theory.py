@@ -1,6 +1,6 @@
 """The theory curve of Fig. 8: the equilibrium volume of N_p/2 dimers (3.12) in a vesicle under
 Table 2's tension against log₁₀(½Kℓ²/(3/2 k_BT)), with the two plateaus (4.19) for N_p/2 and N_p
-particles (docs/theory.md, "Dimers"). ℓ = R(N_p) + R(N_p/2), the mean of the two plateau diameters.
+particles (docs/theory.md, "Dimers"). ℓ as in Fig. 8's caption: (4/3)π(ℓ/2)³ = (V_{N_p/2} + V_{N_p})/2.
 
 Run: ``python examples/fig8_theory.py --particles 100 --out docs/fig8_theory.png`` (about a minute).
 """
@@ -24,7 +24,7 @@ def main():
 
     kT, sigma, n = units.BOLTZMANN * units.TEMPERATURE, units.SURFACE_TENSION, args.particles
     R_free, R_bound = theory.equilibrium_radius(n, kT, sigma), theory.equilibrium_radius(n // 2, kT, sigma)
-    length = R_free + R_bound
+    length = theory.fig8_length(n, kT, sigma)
     K = np.logspace(-1, 7, 161)
     x = [theory.dimer_stiffness_axis(k, kT, length) for k in K]
     V = [4 * np.pi / 3 * theory.dimer_equilibrium_radius(n // 2, k, kT, sigma) ** 3 for k in K]

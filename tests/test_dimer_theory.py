@@ -49,6 +49,16 @@ def test_radius_is_monotone_between_the_plateaus():
         assert theory.dimer_pressure(50, r, K, KT) == pytest.approx(2 * SURFACE_TENSION / r, rel=1e-9)
 
 
+def test_fig8_length_is_the_captions_mean_volume_diameter():
+    """Fig. 8's caption: (4/3)π(ℓ/2)³ = (V_{N_p/2} + V_{N_p})/2; for N_p = 100 the plateaus are
+    R = 100 and 50√2 nm, so ℓ = 2((10⁶ + 50³·2^{3/2})/2)^⅓."""
+    expected = 2 * ((100.0**3 + (50 * np.sqrt(2)) ** 3) / 2) ** (1 / 3)
+    length = theory.fig8_length(100, KT, SURFACE_TENSION)
+    assert length == pytest.approx(expected, rel=1e-4)  # Table 2's σ gives R(100) = 100.000 nm to 1e-5
+    volumes = [4 * np.pi / 3 * theory.equilibrium_radius(n, KT, SURFACE_TENSION) ** 3 for n in (50, 100)]
+    assert 4 * np.pi / 3 * (length / 2) ** 3 == pytest.approx(np.mean(volumes), rel=1e-12)
+
+
 def test_monte_carlo_ratio_of_partition_functions():
     """Exact sampling of one dimer in a ball of radius R′ (x₁ uniform, x₂ = x₁ + Gaussian bond,
     kept if inside): the fraction with both particles inside R < R′ is z(R)/z(R′), so

@@ -304,7 +304,7 @@ def _theory(args):
             raise ConfigError("--dimers: needs --spring-k K (amu ns⁻²)")
         _positive("--spring-k", args.spring_k)
         R = theory.dimer_equilibrium_radius(n // 2, args.spring_k, kT, args.sigma)
-        length = theory.equilibrium_radius(n, kT, args.sigma) + theory.equilibrium_radius(n // 2, kT, args.sigma)
+        length = theory.fig8_length(n, kT, args.sigma)
         result.update(dimers=n // 2, spring_k=args.spring_k, wall="hard",
                       pressure=theory.dimer_pressure(n // 2, R, args.spring_k, kT),
                       fig8_axis=theory.dimer_stiffness_axis(args.spring_k, kT, length), fig8_length=float(length))

@@ -136,7 +136,15 @@ def dimer_equilibrium_radius(n_dimers, K, kT, sigma, tolerance: float = 1e-12):
     return float(np.sqrt(lo * hi))
 
 
+def fig8_length(n_particles, kT, sigma):
+    """ℓ of Fig. 8's caption: (4/3)π(ℓ/2)³ = (V_{N_p/2} + V_{N_p})/2, the diameter of the sphere
+    whose volume is the mean of the two plateau volumes (4.19)–(4.20)."""
+    mean_cube = 0.5 * (equilibrium_radius(n_particles, kT, sigma) ** 3
+                       + equilibrium_radius(n_particles // 2, kT, sigma) ** 3)
+    return float(2.0 * np.cbrt(mean_cube))
+
+
 def dimer_stiffness_axis(K, kT, length):
-    """Fig. 8's abscissa log₁₀(½Kℓ²/(3/2 k_BT)): the spring energy at extension ℓ over the mean
-    thermal energy of a bond (ℓ is not defined in the paper; docs/theory.md states the choice)."""
+    """Fig. 8's abscissa log₁₀(½Kℓ²/(3/2 k_BT)): the spring energy at extension ℓ
+    (:func:`fig8_length`) over the mean thermal energy of a bond."""
     return float(np.log10(0.5 * K * length**2 / (1.5 * kT)))
