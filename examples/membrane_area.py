@@ -66,9 +66,17 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scheme", choices=("explicit", "implicit"), default="explicit",
                         help="time.scheme (default explicit; docs/implicit.md)")
+    parser.add_argument("--slip-substeps", type=int, help="implicit: slip substeps (default automatic)")
+    parser.add_argument("--divergence-correction", action="store_true",
+                        help="implicit: add k_BT δt ∇·M_eff to each slip substep (docs/implicit.md)")
     args = parser.parse_args(argv)
     start = time.perf_counter()
-    est, exact = mean_area(args.kappa_b, args.kappa_s, args.dt, args.steps, args.seed, scheme=args.scheme)
+    options = {}
+    if args.scheme == "implicit":
+        options = dict(divergence_correction=args.divergence_correction)
+        if args.slip_substeps is not None:
+            options["slip_substeps"] = args.slip_substeps
+    est, exact = mean_area(args.kappa_b, args.kappa_s, args.dt, args.steps, args.seed, scheme=args.scheme, **options)
     print(f"<sigma A>/kT = {est.mean:.2f} ± {est.stderr:.2f} (tau_int = {est.tau_int:.1f} records) against the exact "
           f"{exact:.1f} ({(est.mean - exact) / est.stderr:+.1f} standard errors); {time.perf_counter() - start:.0f} s")
 

@@ -149,3 +149,33 @@ def test_automatic_slip_substeps_are_the_fewest_that_meet_the_noise_bound():
     worst = max(np.sqrt(2 * kT * np.max(system.mobility[:system.n_membrane])) / edge,
                 np.sqrt(2 * kT * np.max(system.mobility[system.n_membrane:])) / c)
     assert worst / np.sqrt(n) <= SLIP_NOISE_FRACTION < worst / np.sqrt(n - 1)
+
+
+@pytest.mark.parametrize("slip", ["isotropic", "normal"])
+def test_divergence_correction_is_the_divergence_of_the_effective_mobility(slip):
+    """The random finite difference of ImplicitStepper.slip_divergence against k_BT δt ∇·M_eff
+    from the dense M_eff(X) = (I + ½δtΥ⁻¹H(X))⁻¹δtΥ⁻¹ differentiated by jax, on a rough 12-vertex
+    membrane with Table 2's κ_s: the mean over 2000 draws of η agrees component by component (within
+    z = 4 of the draws' standard error, Bonferroni over 36 components at a 10⁻³ family rate is
+    3.9), and the exact divergence is far from zero on the scale of those errors."""
+    config = parse_config({"grid": {"N": 8, "L": 100.0}, "time": {"scheme": "implicit", "steps": 10},
+                           "membrane": {"enabled": True, "subdivisions": 0, "radius": 20.0, "kappa_s": 2.6e8,
+                                        "kappa_b": 5e7, "slip": slip, "gamma": 5e6},
+                           "implicit": {"slip_substeps": 2, "divergence_correction": True, "tolerance": 1e-10}})
+    st = build(config).stepper
+    X = jnp.asarray(build(config).X0 + 0.5 * np.random.default_rng(1).normal(size=(12, 3)))
+    delta, kT = st.dt / st.slip_substeps, st.fluid.kT
+
+    def effective_mobility(Y):
+        _, minus_hessian = st.linearized_forces(Y, 0.0)
+        slip_op, _ = st.system.slip_operators(Y)
+        apply = lambda v: slip_op(v.reshape(12, 3), delta).reshape(-1)  # noqa: E731
+        A = jnp.eye(36) - 0.5 * jax.vmap(lambda v: apply(minus_hessian(v.reshape(12, 3)).reshape(-1)), 1, 1)(jnp.eye(36))
+        return jnp.linalg.solve(A, jax.vmap(apply, 1, 1)(jnp.eye(36)))
+
+    exact = kT * jnp.einsum("ijj->i", jax.jacfwd(effective_mobility)(X).reshape(36, 36, 36)).reshape(12, 3)
+    one = jax.jit(lambda k: st.slip_divergence(X, 0.0, k, delta)[0])
+    draws = np.stack([np.asarray(one(k)) for k in jax.random.split(jax.random.key(3), 2000)])
+    mean, se = np.mean(draws, axis=0), np.std(draws, axis=0) / np.sqrt(len(draws))
+    assert np.all(np.abs(mean - np.asarray(exact)) < 4.0 * se), np.max(np.abs(mean - exact) / se)
+    assert np.linalg.norm(exact) > 20 * np.linalg.norm(se)

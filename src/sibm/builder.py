@@ -136,7 +136,8 @@ def build(config: RunConfig) -> Simulation:
                        solute_step_size=cfg.mc.solute_step_size, dilation_step=cfg.mc.dilation_step, X=X0)
     if cfg.time.scheme == "implicit":
         options = dict(tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
-                       slip_substeps=cfg.implicit.slip_substeps, X=X0)
+                       slip_substeps=cfg.implicit.slip_substeps, divergence_correction=cfg.implicit.divergence_correction,
+                       X=X0)
     stepper = make_stepper(fluid, system, cfg.time.dt, cfg.time.scheme, **options)
     key, key_initial = jax.random.split(jax.random.key(cfg.seed))
     return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system),

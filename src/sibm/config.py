@@ -124,6 +124,10 @@ class ImplicitConfig(_Section):
                                            "of its length scale (the mesh's mean edge, c for solutes), which kept the "
                                            "measured nonlinear bias near or below 2 % (docs/implicit.md); `sibm check` "
                                            "prints the number")
+    divergence_correction: bool = Field(False, description="add k_BT δt ∇·M_eff, the drift of the slip substep's "
+                                        "configuration-dependent effective mobility (I + ½δtΥ⁻¹H)⁻¹Υ⁻¹, by a random finite "
+                                        "difference (two more solves per substep); removes the linearized step's lost "
+                                        "entropic push in the slip channel (docs/implicit.md); experimental")
 
 
 class OutputConfig(_Section):

@@ -138,6 +138,9 @@ class ExplicitStepper:
 
 TOLERANCE = 1e-6  # relative residual of the implicit step's solves (docs/implicit.md)
 MAX_ITERATIONS = 200  # Krylov iterations allowed per solve
+RFD_FRACTION = 1e-3
+"""ε of the random finite difference in :meth:`ImplicitStepper.slip_divergence`, in units of the
+kernel width c (the difference must stay far above the solves' tolerance times the response)."""
 SLIP_NOISE_FRACTION = 0.03
 """The automatic number of slip substeps keeps each point's slip noise per substep,
 √(2k_BT δt/γ), at most this fraction of its length scale: the mean edge of the membrane, the
@@ -184,12 +187,15 @@ class ImplicitStepper(ExplicitStepper):
     tolerance: float = _static(default=TOLERANCE)
     max_iterations: int = _static(default=MAX_ITERATIONS)
     slip_substeps: int = _static(default=1)
+    divergence_correction: bool = _static(default=False)
 
     @classmethod
     def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, tolerance: float = TOLERANCE,
-               max_iterations: int = MAX_ITERATIONS, slip_substeps: Optional[int] = None, X=None):
+               max_iterations: int = MAX_ITERATIONS, slip_substeps: Optional[int] = None, X=None,
+               divergence_correction: bool = False):
         """The step at Δt = ``dt``; without ``slip_substeps``, :func:`automatic_slip_substeps` at
-        ``X`` (required then)."""
+        ``X`` (required then). ``divergence_correction`` adds k_BT δt ∇·M_eff to each slip
+        substep (:meth:`slip_divergence`; experimental, docs/implicit.md)."""
         if slip_substeps is None:
             if X is None:
                 raise ValueError("ImplicitStepper.create: give slip_substeps, or X for the automatic number")
@@ -202,7 +208,7 @@ class ImplicitStepper(ExplicitStepper):
                 raise ValueError(f"{name} = {value!r}: must be a positive integer")
         explicit = ExplicitStepper.create(fluid, system, dt)
         return cls(fluid, explicit.dt, explicit.coefficients, system, float(tolerance), int(max_iterations),
-                   int(slip_substeps))
+                   int(slip_substeps), bool(divergence_correction))
 
     def init(self, X, u_hat=None) -> State:
         zero, zero_int = jnp.zeros((), jnp.float64), jnp.zeros((), jnp.int64)  # not weakly typed: as step returns
@@ -227,6 +233,24 @@ class ImplicitStepper(ExplicitStepper):
         """ΔX of (I + ½ mobility H) ΔX = b (``mobility`` already times the (sub)step)."""
         return gmres(lambda v: v - 0.5 * mobility(minus_hessian(v)), b, self.tolerance, self.max_iterations)
 
+    def slip_divergence(self, X, t, key, delta):
+        """k_BT δt ∇_X·M_eff(X) by a random finite difference (k_BT/ε)[v(X + ½εη) − v(X − ½εη)],
+        η ~ 𝒩(0, I), v(Y) = M_eff(Y)δtη the substep's response (I + ½δtΥ⁻¹H(Y))⁻¹δtΥ⁻¹η: the drift
+        of the configuration dependence of the step's effective mobility, which the linearized
+        step leaves out (docs/implicit.md). Returns (drift, iterations, worst residual)."""
+        eta = jax.random.normal(key, X.shape)
+        eps = RFD_FRACTION * self.fluid.kernel_width
+
+        def response(Y):
+            _, minus_hessian = self.linearized_forces(Y, t)
+            slip, _ = self.system.slip_operators(Y)
+            return self._solve(lambda w: slip(w, delta), minus_hessian, slip(eta, delta))
+
+        plus, info_plus = response(X + 0.5 * eps * eta)
+        minus, info_minus = response(X - 0.5 * eps * eta)
+        drift = self.fluid.kT / eps * (plus - minus)
+        return drift, info_plus.iterations + info_minus.iterations, jnp.maximum(info_plus.residual, info_minus.residual)
+
     def step(self, state: State, key) -> State:
         """One split θ = ½ step with the key of this step."""
         grid, t, n_sub = self.fluid.grid, state.step * self.dt, self.slip_substeps  # t for every substep
@@ -241,9 +265,14 @@ class ImplicitStepper(ExplicitStepper):
         def slip_substep(j, carry):
             X, iterations, worst = carry
             F, minus_hessian = self.linearized_forces(X, t)
-            b, slip = self.slip_update(X, jax.random.fold_in(key_points, j), F, delta)
+            key_j = jax.random.fold_in(key_points, j)
+            b, slip = self.slip_update(X, key_j, F, delta)
             dX, info = self._solve(lambda w: slip(w, delta), minus_hessian, b)
-            return X + dX, iterations + info.iterations, jnp.maximum(worst, info.residual)
+            iterations, worst = iterations + info.iterations, jnp.maximum(worst, info.residual)
+            if self.divergence_correction and self.fluid.thermal:
+                drift, its, res = self.slip_divergence(X, t, jax.random.fold_in(key_j, 1), delta)
+                dX, iterations, worst = dX + drift, iterations + its, jnp.maximum(worst, res)
+            return X + dX, iterations, worst
 
         X, iterations, residual = jax.lax.fori_loop(
             0, n_sub, slip_substep, (state.X + dX, fluid_info.iterations, fluid_info.residual))

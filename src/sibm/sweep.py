@@ -19,6 +19,7 @@ dependency ``sibm[sweep]``.
 import csv
 import itertools
 import json
+import logging
 import os
 import sys
 import time
@@ -203,7 +204,8 @@ def run_sweep(folder: Path, scheduler: Optional[str] = None, workers: Optional[i
         return outcomes
     if scheduler is None:
         workers = workers or default_workers()
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
         client = Client(cluster)
     else:
         cluster, client = None, Client(scheduler)
