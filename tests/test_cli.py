@@ -134,6 +134,23 @@ def test_resume_is_bit_for_bit(tmp_path):
     _assert_same_run(full, part)
 
 
+def test_a_run_from_before_a_new_key_resumes(tmp_path):
+    """A checkpoint written before a key existed (its config lacks implicit.divergence_correction)
+    resumes: a key at its default is no difference; the run is still bit for bit the whole one."""
+    from sibm.io import save_checkpoint
+
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert main(["run", str(TINY), "--out", str(full), "--quiet"]) == 0
+    assert main(["run", str(TINY), "--out", str(part), "--quiet", "--set", "time.steps=20"]) == 0
+    ck = dict(load_checkpoint(part))
+    text = str(ck["config"])
+    assert "divergence_correction = false" in text
+    ck["config"] = np.asarray(text.replace("divergence_correction = false\n", ""))
+    save_checkpoint(part, ck)
+    assert main(["resume", str(part), "--steps", "20", "--quiet"]) == 0
+    _assert_same_run(full, part)
+
+
 def _cli(*args):
     return [sys.executable, "-m", "sibm", *args]
 

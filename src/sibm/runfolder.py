@@ -19,7 +19,7 @@ import numpy as np
 
 from sibm import io
 from sibm.builder import Simulation, build
-from sibm.config import RunConfig, load_config, parse_config, to_toml
+from sibm.config import ConfigError, RunConfig, load_config, parse_config, to_toml
 from sibm.run import Interrupt, Outcome, RunProgress, run_loop
 
 RESUMABLE_KEYS = ("time.steps", "output.every", "output.snapshot_every", "output.checkpoint_every",
@@ -78,7 +78,7 @@ def resume(folder: Path, more_steps: Optional[int] = None, quiet: bool = False) 
         config = load_config(folder / io.CONFIG)
         ck = io.load_checkpoint(folder, report=_report)
         stored = str(ck["config"])
-        _check_same_run(tomllib.loads(to_toml(config)), tomllib.loads(stored), folder)
+        _check_same_run(tomllib.loads(to_toml(config)), _resolved(stored, folder), folder)
         step = int(ck["step"])
         if more_steps is not None:
             if more_steps < 1:
@@ -102,6 +102,16 @@ def resume(folder: Path, more_steps: Optional[int] = None, quiet: bool = False) 
             io.create_trajectory(folder, sim.faces)
         progress = RunProgress(state, n_records, n_snapshots, ck["modal_sum"])
         return _run(sim, folder, progress, text, interrupt, quiet)
+
+
+def _resolved(config_text: str, folder: Path) -> dict:
+    """The checkpoint's config with every key this version knows, defaults filled in: a key added
+    since the run started (at its default) is then no difference."""
+    try:
+        return tomllib.loads(to_toml(parse_config(tomllib.loads(config_text))))
+    except (ConfigError, tomllib.TOMLDecodeError) as error:
+        raise io.FolderError(f"{str(folder / io.CHECKPOINT)!r}: its config is not valid for this version of sibm "
+                             f"({error})") from None
 
 
 def _check_same_run(current: dict, stored: dict, folder: Path):

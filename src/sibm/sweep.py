@@ -126,6 +126,7 @@ def plan(config: RunConfig, varied: list[tuple[str, list]], seeds: list[int], fo
     path = folder / SWEEP
     if path.exists():
         stored = read_spec(folder)
+        stored["config"] = to_toml(parse_config(tomllib.loads(stored["config"])))  # keys added since: defaults
         if stored != json.loads(json.dumps(spec)):
             raise io.FolderError(f"{str(folder)!r}: holds a different sweep (its sweep.json differs in the config, the "
                                  "varied values or the seeds); continue it with `sibm resume`, or choose another --out")
