@@ -32,6 +32,22 @@ def test_limits_are_4_19_with_n_p_and_with_n_p_over_2(n_p):
     assert theory.dimer_partition_function(R, stiff, KT) == pytest.approx(V * (2 * np.pi * KT / stiff) ** 1.5, rel=1e-6)
 
 
+@pytest.mark.parametrize("K", [1e-12, 1e3, 1e16])
+def test_wall_offset_radius_minimizes_the_free_energy(K):
+    """With the solutes held to the ball of radius R − d, the radius is the minimum of
+    4πσR² − N_d k_BT ln z(R − d) (a grid search, independent of the bisection's balance), and the
+    two limits are R(R − d) = R₀² with (4.19)'s R₀ for N_p and N_p/2."""
+    n_d, d = 12, 15.0
+    R = theory.dimer_equilibrium_radius(n_d, K, KT, SURFACE_TENSION, wall_offset=d)
+    grid = np.linspace(0.97 * R, 1.03 * R, 601)
+    free = [4 * np.pi * SURFACE_TENSION * r**2 - n_d * KT * np.log(theory.dimer_partition_function(r - d, K, KT)) for r in grid]
+    assert grid[int(np.argmin(free))] == pytest.approx(R, abs=2 * (grid[1] - grid[0]))
+    limit = {1e-12: 2 * n_d, 1e16: n_d}.get(K)
+    if limit:
+        R0 = float(theory.equilibrium_radius(limit, KT, SURFACE_TENSION))
+        assert R * (R - d) == pytest.approx(R0**2, rel=1e-6)
+
+
 @pytest.mark.parametrize("K", [1e2, 1e3, 1e4, 1e5])
 def test_pressure_is_the_volume_derivative_of_ln_z(K):
     R, n_d, h = 90.0, 50, 1e-4

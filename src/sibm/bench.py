@@ -1,11 +1,17 @@
-"""Milliseconds per SIBM step and of its parts (used by ``sibm bench`` and ``benchmarks/``)."""
+"""Milliseconds per SIBM step and of its parts (used by ``sibm bench`` and ``benchmarks/``), and
+the floor of a step on this machine: SciPy's FFTs of the three velocity fields and NumPy's
+normals for the same count (``benchmarks/bench_floor.py``, docs/performance.md)."""
 
+import os
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sibm.builder import build
+from sibm.config import load_config, parse_config
 from sibm.coupling import interpolate, make_stencil, spread
 from sibm.energy import ImmersedSystem
 from sibm.fluid import draw_noise, fluid_step
@@ -64,3 +70,98 @@ def table(rows: dict, sizes) -> str:
     for name in names:
         lines.append(f"{name:28s}" + "".join(f"{rows[N][name]:10.2f}" for N in sizes))
     return "\n".join(lines)
+
+
+VESICLE_CONFIG = Path(__file__).resolve().parents[2] / "examples" / "table1_np100.toml"
+"""The vesicle of the benchmarks (κ_b = 20 k_BT, Table 2's σ and κ_s, normal slip, membrane
+confinement); its size, solutes and grid are set by :func:`vesicle`."""
+
+
+def vesicle_config(N: int, subdivisions: int, n_solutes: int, config: Path = VESICLE_CONFIG):
+    """The config of :func:`vesicle`."""
+    return load_config(config, [f"grid.N={N}", f"grid.L={N * 500.0 / 64}", f"membrane.subdivisions={subdivisions}",
+                                "membrane.radius=100.0", f"solutes.count={n_solutes}"])
+
+
+def vesicle(N: int, subdivisions: int, n_solutes: int, config: Path = VESICLE_CONFIG):
+    """The :class:`sibm.builder.Simulation` of a vesicle of radius 100 nm (12·4^k + 2 vertices at
+    ``subdivisions`` k) with ``n_solutes`` confined solutes on an N³ grid of Table 2's mesh width
+    (L = N × 7.8125 nm; the vesicle needs N ≥ 32)."""
+    return build(vesicle_config(N, subdivisions, n_solutes, config))
+
+
+def normals_per_step(N: int, n_points: int) -> int:
+    """Normal draws of one explicit step: two divergence-free white noises of two complex scalar
+    fields each on the half spectrum (:func:`sibm.fluid.draw_noise`), and 3 per immersed point."""
+    return 8 * N * N * (N // 2 + 1) + 3 * n_points
+
+
+def floor_times(N: int, n_points: int, repeat: int) -> dict:
+    """The floor of one step, ms: SciPy's forward and inverse real FFT of three N³ fields (all
+    cores) and NumPy's SFC64 normals for :func:`normals_per_step`; median of ``repeat``."""
+    import scipy.fft
+
+    rng = np.random.default_rng(0)
+    field = rng.normal(size=(3, N, N, N))
+    field_hat = scipy.fft.rfftn(field, axes=(1, 2, 3))
+    workers = os.cpu_count()
+    generator = np.random.Generator(np.random.SFC64(0))
+    count = normals_per_step(N, n_points)
+    return {
+        "forward FFT, 3 fields": timed(lambda: scipy.fft.rfftn(field, axes=(1, 2, 3), workers=workers), repeat=repeat),
+        "inverse FFT, 3 fields": timed(lambda: scipy.fft.irfftn(field_hat, s=(N, N, N), axes=(1, 2, 3), workers=workers),
+                                       repeat=repeat),
+        f"normals ({count:.3g})": timed(lambda: generator.standard_normal(count), repeat=repeat),
+    }
+
+
+def system_times(sim, repeat: int, steps: int = 20) -> dict:
+    """One step of ``sim`` (its scheme's ``step``, ``steps`` fused under ``lax.fori_loop``) and
+    the parts of the explicit step, ms, median of ``repeat``: forces −∇Ẽ, stencil, spread + drift,
+    the FFT pair, the noise, the fluid update, interpolation, the slip update."""
+    stepper, fluid, grid = sim.stepper, sim.fluid, sim.fluid.grid
+    state, key = sim.initial_state(), jax.random.key(0)
+    X, c = state.X, fluid.kernel_width
+    run = jax.jit(lambda s: advance(stepper, s, key, steps))
+    stencil = jax.jit(lambda x: make_stencil(x, grid, c))(X)
+    F = jax.jit(lambda x: stepper.system.forces(x, 0.0))(X)
+    field = to_physical(state.u_hat, grid)
+    noise = draw_noise(stepper.coefficients, key, grid)
+    return {
+        "step (total)": timed(run, state, repeat=repeat) / steps,
+        "forces −∇Ẽ": timed(jax.jit(lambda x: stepper.system.forces(x, 0.0)), X, repeat=repeat),
+        "stencil": timed(jax.jit(lambda x: make_stencil(x, grid, c)), X, repeat=repeat),
+        "spread + drift": timed(jax.jit(lambda st, f: spread(st, f, grid, fluid.kT)), stencil, F, repeat=repeat),
+        "FFT pair, 3 fields": timed(jax.jit(lambda f: to_physical(to_spectral(f, grid), grid)), field, repeat=repeat),
+        "noise": timed(jax.jit(lambda k: draw_noise(stepper.coefficients, k, grid)), key, repeat=repeat),
+        "fluid update": timed(jax.jit(lambda u, w: fluid_step(stepper.coefficients, u, u, w)), state.u_hat, noise,
+                              repeat=repeat),
+        "interpolate": timed(jax.jit(lambda st, u: interpolate(st, u, grid)), stencil, field, repeat=repeat),
+        "slip update": timed(jax.jit(lambda x, k, f: stepper.slip_update(x, k, f, stepper.dt)[0]), X, key, F,
+                             repeat=repeat),
+    }
+
+
+def free_points(N: int, n_points: int):
+    """The fluid with ``n_points`` free solutes (no forces) as a :class:`sibm.builder.Simulation`,
+    L = N × 7.8125 nm."""
+    return build(parse_config({"grid": {"N": N, "L": N * 500.0 / 64}, "solutes": {"count": n_points}}))
+
+
+def replica_throughput(config, replicas: int, steps: int, repeat: int) -> float:
+    """Steps × replicas per second of ``replicas`` copies of ``config`` advanced as one batch
+    (:class:`sibm.run.BatchRunner`, records every ``steps`` steps as a run would), median of
+    ``repeat`` blocks of ``steps`` steps after a warm-up block."""
+    from sibm.config import replica_configs
+    from sibm.run import BatchRunner, BlockRunner
+
+    data = config.model_dump()
+    data["run"] = {"replicas": replicas, "replica_index": None}
+    sims = [build(c) for c in replica_configs(parse_config(data))]
+    first = sims[0]
+    template = BlockRunner(first.stepper, first.key, first.observe, steps, first.status, first.messages,
+                           accumulate=first.accumulate, record_after=True)
+    runner = BatchRunner(template, [sim.key for sim in sims])
+    states, active = [sim.initial_state() for sim in sims], [True] * replicas
+    ms = timed(lambda: runner(states, 1, active), repeat=repeat)
+    return replicas * steps / (ms / 1e3)

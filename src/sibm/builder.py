@@ -139,9 +139,15 @@ def build(config: RunConfig) -> Simulation:
                        slip_substeps=cfg.implicit.slip_substeps, divergence_correction=cfg.implicit.divergence_correction,
                        X=X0)
     stepper = make_stepper(fluid, system, cfg.time.dt, cfg.time.scheme, **options)
-    key, key_initial = jax.random.split(jax.random.key(cfg.seed))
+    key, key_initial = jax.random.split(_replica_key(cfg))
     return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system),
                       _guards(cfg, system, center, cells))
+
+
+def _replica_key(cfg: RunConfig):
+    """key(seed), or fold_in(key(seed), run.replica_index) for a replica of a batch."""
+    key = jax.random.key(cfg.seed)
+    return key if cfg.run.replica_index is None else jax.random.fold_in(key, cfg.run.replica_index)
 
 
 def _vertex_mobility(cfg: RunConfig, membrane, mesh):
@@ -155,7 +161,7 @@ def _vertex_mobility(cfg: RunConfig, membrane, mesh):
 def _initial_solutes(cfg: RunConfig, center):
     """``solutes.positions``, or uniform in the box (no confinement) or in the free ball inside
     the confinement's 2c shell; the two particles of a dimer start together (Fig. 7)."""
-    rng = np.random.default_rng(cfg.seed)
+    rng = np.random.default_rng(cfg.seed if cfg.run.replica_index is None else [cfg.seed, cfg.run.replica_index])
     n_p = cfg.solutes.count
     solutes = read_positions(cfg)
     if solutes is None:

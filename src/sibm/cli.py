@@ -23,7 +23,8 @@ EXIT_CODES = {"done": EXIT_OK, "diverged": EXIT_DIVERGED, "interrupted": EXIT_IN
 def _run(args):
     from sibm import runfolder
 
-    config = load_config(args.config, args.set)
+    overrides = list(args.set or []) + ([f"run.replicas={args.replicas}"] if args.replicas is not None else [])
+    config = load_config(args.config, overrides)
     out = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
     return EXIT_CODES[runfolder.start(config, out, quiet=args.quiet).value]
 
@@ -265,14 +266,16 @@ def _plot(args):
         for path in paths:
             print(f"wrote {path}")
         return EXIT_OK
-    if not (folder / "trajectory.h5").exists():
-        raise ConfigError(f"{str(folder)!r}: no trajectory.h5 to plot")
-    try:
-        paths = plot_run(folder)
-    except OSError as error:  # h5py reports a damaged file as OSError
-        raise ConfigError(f"{str(folder / 'trajectory.h5')!r}: cannot be read ({error})") from None
-    for path in paths:
-        print(f"wrote {path}")
+    replicas = sorted(folder.glob("replica_[0-9][0-9][0-9]")) if not (folder / "trajectory.h5").exists() else []
+    for run in replicas or [folder]:  # a batch: each replica's figures in its folder
+        if not (run / "trajectory.h5").exists():
+            raise ConfigError(f"{str(run)!r}: no trajectory.h5 to plot")
+        try:
+            paths = plot_run(run)
+        except OSError as error:  # h5py reports a damaged file as OSError
+            raise ConfigError(f"{str(run / 'trajectory.h5')!r}: cannot be read ({error})") from None
+        for path in paths:
+            print(f"wrote {path}")
     return EXIT_OK
 
 
@@ -371,6 +374,8 @@ def parser():
     q = sub.add_parser("run", help="run a configuration into a run folder")
     common(q)
     q.add_argument("--out", help="run folder (default runs/<config name>)")
+    q.add_argument("--replicas", type=int, metavar="K", help="K independent copies as one batched program "
+                   "(sets run.replicas; one run folder each under --out, and ensemble.json)")
     q.set_defaults(func=_run)
     q = sub.add_parser("check", help="validate a configuration; print the stability and cost estimates")
     common(q)

@@ -138,9 +138,18 @@ class OutputConfig(_Section):
                                  "shorter than the run, time.steps × time.dt")
 
 
+class ReplicaConfig(_Section):
+    replicas: Int64 = Field(1, ge=1, le=4096, description="independent copies of the run advanced as one vmapped "
+                            "program (`sibm run --replicas K`), one run folder each under the run's folder, plus "
+                            "ensemble.json (docs/output.md)")
+    replica_index: Optional[Int64] = Field(None, ge=0, description="which copy of a batch this run is (written by sibm "
+                                           "in each replica's config.toml): its key is fold_in(key(seed), index) and "
+                                           "its initial solutes are drawn with default_rng([seed, index])")
+
+
 class RunConfig(_Section):
     seed: Int64 = Field(0, ge=0, description="random seed, 0 ≤ seed < 2⁶³ (numpy's default_rng needs ≥ 0, "
-                        "jax.random.key a 64-bit integer); replicas use split keys")
+                        "jax.random.key a 64-bit integer); replicas use split keys (run.replica_index)")
     grid: GridConfig = GridConfig()
     time: TimeConfig = TimeConfig()
     fluid: FluidConfig = FluidConfig()
@@ -150,6 +159,7 @@ class RunConfig(_Section):
     mc: MonteCarloConfig = MonteCarloConfig()
     implicit: ImplicitConfig = ImplicitConfig()
     output: OutputConfig = OutputConfig()
+    run: ReplicaConfig = ReplicaConfig()
 
     @property
     def h(self) -> float:
@@ -183,6 +193,9 @@ class RunConfig(_Section):
         if out.equilibration >= run:
             raise ValueError(f"output.equilibration = {out.equilibration:g}: must be shorter than the run, "
                              f"time.steps × time.dt = {run:g} ns")
+        if self.run.replicas > 1 and self.run.replica_index is not None:
+            raise ValueError(f"run.replica_index = {self.run.replica_index}: names one replica, so run.replicas must be 1 "
+                             f"(is {self.run.replicas})")
         if kind == "membrane" and not self.membrane.enabled:
             raise ValueError("confinement.kind = 'membrane': needs membrane.enabled = true")
         if kind != "none" and sol.count == 0:
@@ -327,6 +340,19 @@ def resolve(config: RunConfig) -> RunConfig:
     if config.membrane.permeability is None:
         data["membrane"]["gamma"] = config.membrane.gamma or DEFAULT_VERTEX_DRAG
     return RunConfig.model_validate(data)
+
+
+def replica_configs(config: RunConfig) -> list:
+    """The runs of a config: itself, or for ``run.replicas`` = K > 1 the K replicas, each the same
+    config with ``run.replicas = 1`` and ``run.replica_index = k``."""
+    if config.run.replicas == 1:
+        return [config]
+    data = config.model_dump()
+    out = []
+    for k in range(config.run.replicas):
+        data["run"] = {"replicas": 1, "replica_index": k}
+        out.append(RunConfig.model_validate(data))
+    return out
 
 
 def to_toml(config: RunConfig) -> str:

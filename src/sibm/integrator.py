@@ -338,3 +338,12 @@ def simulate(stepper, state: State, key, n_records: int, record_every: int, obse
 
     (state, acc), records = jax.lax.scan(body, (state, acc0), None, length=n_records)
     return state, records, acc
+
+
+@partial(jax.jit, static_argnames=("n_records", "record_every", "observe", "accumulate", "record_after"))
+def simulate_batch(stepper, states: State, keys, n_records: int, record_every: int, observe: Callable,
+                   accumulate: Optional[Callable] = None, record_after: bool = False):
+    """:func:`simulate` of independent replicas, their states and keys stacked on a leading axis,
+    as one vmapped program (the same stepper for all); the results are stacked likewise."""
+    return jax.vmap(lambda s, k: simulate(stepper, s, k, n_records, record_every, observe, accumulate, record_after))(
+        states, keys)

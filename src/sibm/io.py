@@ -275,6 +275,26 @@ def write_summary(folder: Path, series: dict, equilibration_ns: float, extra: di
     return out
 
 
+ENSEMBLE = "ensemble.json"
+
+
+def write_ensemble_summary(folder: Path, replica_folders, outcomes) -> dict:
+    """ensemble.json of a batch: for each series in every kept replica's summary.json, the mean
+    over the replicas of their time averages and its standard error, the replicas' standard
+    deviation over √n (independent copies; with one kept replica, that replica's own SE); the
+    replicas that diverged are left out and listed. Also ``replicas``: count, kept, outcomes."""
+    kept = [Path(f) for f, o in zip(replica_folders, outcomes) if o != "diverged" and (Path(f) / SUMMARY).exists()]
+    summaries = [json.loads((f / SUMMARY).read_text()) for f in kept]
+    out = {"replicas": {"count": len(outcomes), "kept": len(kept), "outcomes": list(outcomes)}}
+    names = set.intersection(*(set(s) for s in summaries)) if summaries else set()
+    for name in sorted(names):
+        means = np.array([s[name]["mean"] for s in summaries])
+        stderr = float(means.std(ddof=1) / np.sqrt(len(means))) if len(means) > 1 else float(summaries[0][name]["stderr"])
+        out[name] = {"mean": float(means.mean()), "stderr": stderr}
+    atomic_write_bytes(Path(folder) / ENSEMBLE, lambda f: f.write(json.dumps(out, indent=2).encode()))
+    return out
+
+
 def write_xdmf(folder: Path):
     """An XDMF file over ``trajectory.h5``: the membrane as triangles, the solutes as points, per snapshot."""
     with h5py.File(folder / TRAJECTORY, "r") as f:

@@ -13,6 +13,7 @@ A guard failure raises :class:`DivergenceError`, which names the problem and the
 step where it was seen, and carries the last state that passed the check and every record up to it.
 """
 
+import copy
 import signal
 import sys
 import threading
@@ -24,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm.integrator import State, simulate
+from sibm.integrator import State, simulate, simulate_batch
 from sibm.mesh import inverted_triangles, winding_number
 from sibm.solutes import CellGrid, cell_overflow
 
@@ -138,6 +139,17 @@ class BlockRunner:
 
     def __call__(self, state: State, n_records: int) -> BlockResult:
         new_state, records, block_sum = self._simulate(state, n_records)
+        return self.checked(state, new_state, records, block_sum)
+
+    def with_key(self, key) -> "BlockRunner":
+        """This runner (its compiled observe and check) for another key: a replica of a batch."""
+        runner = copy.copy(self)
+        runner.key = key
+        return runner
+
+    def checked(self, state: State, new_state: State, records: dict, block_sum) -> BlockResult:
+        """The block from ``state`` to ``new_state`` with its records, or :class:`DivergenceError`
+        at the first record whose status is not 0."""
         records = jax.tree_util.tree_map(np.asarray, records)
         # record i is the state at block start + (i + offset) k; without record_after the block's
         # final state (the next block's first record) is checked too
@@ -179,6 +191,40 @@ class BlockRunner:
             if progress is not None:
                 progress.update(int(state.step), result.records)
         return BlockResult(state, collected, total)
+
+
+class BatchRunner:
+    """Replicas of one run (the same stepper, observe and guard, each its own key) advanced together
+    as one vmapped program (:func:`sibm.integrator.simulate_batch`) and each checked as
+    :class:`BlockRunner` checks a run. A batch of one is that runner's own program, unchanged."""
+
+    def __init__(self, runner: BlockRunner, keys: Sequence):
+        self.runners = tuple(runner.with_key(k) for k in keys)
+        self.keys = jnp.stack(list(keys))
+
+    def __call__(self, states: Sequence[State], n_records: int, active: Sequence[bool]) -> list:
+        """Each replica's :class:`BlockResult`, or its :class:`DivergenceError`, or None where
+        ``active`` is false (a replica that stopped: it is advanced and its block discarded)."""
+        if len(self.runners) == 1:
+            return [_result_or_error(lambda: self.runners[0](states[0], n_records))]
+        r = self.runners[0]
+        batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
+        new, records, sums = simulate_batch(r.stepper, batch, self.keys, n_records, r.every, r._observe,
+                                            accumulate=r.accumulate, record_after=r.record_after)
+        records, sums = (jax.tree_util.tree_map(np.asarray, x) for x in (records, sums))
+        out = []
+        for i, runner in enumerate(self.runners):
+            pick = lambda tree: jax.tree_util.tree_map(lambda v: v[i], tree)  # noqa: E731
+            out.append(_result_or_error(lambda: runner.checked(states[i], pick(new), pick(records), pick(sums)))
+                       if active[i] else None)
+        return out
+
+
+def _result_or_error(block: Callable):
+    try:
+        return block()
+    except DivergenceError as error:
+        return error
 
 
 def _concatenate(collected: dict, records: dict) -> dict:
@@ -243,38 +289,50 @@ class Interrupt:
             signal.signal(signal.SIGINT, self.previous)
 
 
-def run_loop(sim, progress: RunProgress, target_step: int, writers: Sequence, interrupt: Interrupt,
-             show_progress: bool = False) -> Outcome:
-    """Blocks of ``output.checkpoint_every`` steps (the last may be shorter) from ``progress`` to
-    ``target_step``, recorded every ``output.every`` steps after each stretch of steps. After each
-    block every writer's ``block(sim, records, progress)`` is called with the updated
-    :class:`RunProgress`; on divergence ``diverged(sim, error, progress)`` with the progress as of
-    the last block (the error carries the records since); at the end ``finish(sim, progress, outcome)``."""
-    out = sim.config.output
-    runner = BlockRunner(sim.stepper, sim.key, sim.observe, out.every, sim.status, sim.messages,
-                         accumulate=sim.accumulate, record_after=True)
-    printer = ProgressPrinter(target_step, int(progress.state.step), show_progress)
-    outcome = Outcome.DONE
-    while int(progress.state.step) < target_step:
-        n = min(out.checkpoint_every, target_step - int(progress.state.step)) // out.every
-        try:
-            result = runner(progress.state, n)
-        except DivergenceError as error:
-            print(f"sibm: run stopped: {error}; kept last_good.npz and the last checkpoint", file=sys.stderr, flush=True)
-            for w in writers:
-                w.diverged(sim, error, progress)
-            outcome = Outcome.DIVERGED
-            break
-        progress = _advanced(progress, result.state, result.records, result.accumulated, out.snapshot_every)
-        for w in writers:
-            w.block(sim, result.records, progress)
-        printer.update(int(result.state.step), result.records)
+def run_loop(sims: Sequence, progresses: Sequence[RunProgress], target_step: int, writers: Sequence[Sequence],
+             interrupt: Interrupt, show_progress: bool = False) -> list:
+    """Blocks of ``output.checkpoint_every`` steps (the last may be shorter) from ``progresses`` to
+    ``target_step``, recorded every ``output.every`` steps after each stretch of steps, for one run
+    or the replicas of a batch (``sims``, their progress and writers, all at the same step; the
+    batch as one program, :class:`BatchRunner`). After each block each of a replica's writers'
+    ``block(sim, records, progress)`` is called with its updated :class:`RunProgress`; on
+    divergence ``diverged(sim, error, progress)`` with its progress as of the last block (the error
+    carries the records since), and that replica stops while the others go on; at the end
+    ``finish(sim, progress, outcome)``. Returns each replica's :class:`Outcome`."""
+    out = sims[0].config.output
+    template = BlockRunner(sims[0].stepper, sims[0].key, sims[0].observe, out.every, sims[0].status, sims[0].messages,
+                           accumulate=sims[0].accumulate, record_after=True)
+    runner = BatchRunner(template, [sim.key for sim in sims])
+    progresses = list(progresses)
+    step = int(progresses[0].state.step)
+    printer = ProgressPrinter(target_step, step, show_progress)
+    outcomes = [Outcome.DONE] * len(sims)
+    active = [True] * len(sims)
+    while step < target_step and any(active):
+        n = min(out.checkpoint_every, target_step - step) // out.every
+        results = runner([p.state for p in progresses], n, active)
+        shown = None
+        for i, result in enumerate(results):
+            if isinstance(result, DivergenceError):
+                label = f"replica {i}: " if len(sims) > 1 else ""
+                print(f"sibm: {label}run stopped: {result}; kept last_good.npz and the last checkpoint", file=sys.stderr, flush=True)
+                for w in writers[i]:
+                    w.diverged(sims[i], result, progresses[i])
+                outcomes[i], active[i] = Outcome.DIVERGED, False
+            elif result is not None:
+                progresses[i] = _advanced(progresses[i], result.state, result.records, result.accumulated, out.snapshot_every)
+                for w in writers[i]:
+                    w.block(sims[i], result.records, progresses[i])
+                step, shown = int(result.state.step), shown or result
+        if shown is not None:
+            printer.update(step, shown.records)
         if interrupt.requested:
-            outcome = Outcome.INTERRUPTED
+            outcomes = [Outcome.INTERRUPTED if a else o for a, o in zip(active, outcomes)]
             break
-    for w in writers:
-        w.finish(sim, progress, outcome)
-    return outcome
+    for sim, progress, outcome, ws in zip(sims, progresses, outcomes, writers):
+        for w in ws:
+            w.finish(sim, progress, outcome)
+    return outcomes
 
 
 def _advanced(progress: RunProgress, state: State, records: dict, modal, snapshot_every: int) -> RunProgress:

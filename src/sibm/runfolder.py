@@ -6,12 +6,17 @@ folder, the checkpoint (checksum, with a fallback to the previous generation) an
 (only ``time.steps`` and the output cadence may change) before it changes anything. A run continued
 from a checkpoint is bit for bit the run that was not interrupted (the key of step n is
 ``fold_in(key, n)``).
+
+A batch (``run.replicas`` = K > 1) is a folder with the batch's config.toml, K ordinary run folders
+``replica_000`` … (each resumable alone, its config naming its ``run.replica_index``) and
+ensemble.json; its replicas are advanced as one vmapped program (:class:`sibm.run.BatchRunner`).
 """
 
 import sys
 import tomllib
+from contextlib import ExitStack
 from pathlib import Path
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +24,7 @@ import numpy as np
 
 from sibm import io
 from sibm.builder import Simulation, build
-from sibm.config import ConfigError, RunConfig, load_config, parse_config, to_toml
+from sibm.config import ConfigError, RunConfig, load_config, parse_config, replica_configs, to_toml
 from sibm.run import Interrupt, Outcome, RunProgress, run_loop
 
 RESUMABLE_KEYS = ("time.steps", "output.every", "output.snapshot_every", "output.checkpoint_every",
@@ -51,57 +56,133 @@ def _check_new_folder(folder: Path):
         raise io.FolderError(f"--out {str(folder)!r}: a non-empty folder that is not a run; choose an empty or new folder")
 
 
+class _Run(NamedTuple):
+    """One run (or replica) ready to go: its simulation, folder, progress and resolved config text."""
+
+    sim: Simulation
+    folder: Path
+    progress: RunProgress
+    text: str
+
+
+def replica_folder(folder: Path, index: int) -> Path:
+    """The run folder of replica ``index`` of the batch in ``folder``."""
+    return Path(folder) / f"replica_{index:03d}"
+
+
 def start(config: RunConfig, folder: Path, quiet: bool = False) -> Outcome:
     """A new run of ``config`` in ``folder``: resolved config.toml, the step-0 checkpoint, the
-    trajectory with its step-0 record, then checkpointed blocks up to ``time.steps``."""
+    trajectory with its step-0 record, then checkpointed blocks up to ``time.steps``. With
+    ``run.replicas`` = K > 1, ``folder`` holds the batch's config.toml and K run folders
+    (:func:`replica_folder`), advanced together, and ensemble.json at the end."""
     folder = Path(folder)
-    with Interrupt() as interrupt:
-        sim = build(config)  # every input check (files, positions, mesh) before anything is written
+    with Interrupt() as interrupt, ExitStack() as locks:
+        configs = replica_configs(config)
+        sims = [build(c) for c in configs]  # every input check (files, positions, mesh) before anything is written
+        _check_batchable(sims)
         _new_folder(folder)
-        with io.FolderLock(folder):
-            text = to_toml(config)
-            io.atomic_write_bytes(folder / io.CONFIG, lambda f: f.write(text.encode()))
+        locks.enter_context(io.FolderLock(folder))
+        if len(sims) > 1:
+            _write_config(folder, to_toml(config))
+        runs = []
+        for index, sim in enumerate(sims):
+            sub = folder if len(sims) == 1 else replica_folder(folder, index)
+            if sub != folder:
+                _new_folder(sub)
+                locks.enter_context(io.FolderLock(sub))
+            text = to_toml(sim.config)
+            _write_config(sub, text)
             state = sim.initial_state()
             progress = RunProgress(state, 0, 0, np.zeros(sim.fluid.grid.spectral_shape))
-            io.save_checkpoint(folder, io.checkpoint_arrays(progress, text))
-            io.create_trajectory(folder, sim.faces)
-            return _run(sim, folder, progress, text, interrupt, quiet)
+            io.save_checkpoint(sub, io.checkpoint_arrays(progress, text))
+            io.create_trajectory(sub, sim.faces)
+            runs.append(_Run(sim, sub, progress, text))
+        return _run(runs, folder, interrupt, quiet)
 
 
 def resume(folder: Path, more_steps: Optional[int] = None, quiet: bool = False) -> Outcome:
     """Continue the run in ``folder`` from its checkpoint to ``time.steps``, or ``more_steps``
-    beyond the checkpoint."""
+    beyond the checkpoint; a batch (``run.replicas`` > 1) continues all its replicas together."""
     folder = Path(folder)
+    with Interrupt() as interrupt, ExitStack() as locks:
+        if not (folder / io.CONFIG).exists():
+            raise io.FolderError(f"{str(folder)!r}: not a run folder with a checkpoint (config.toml and checkpoint.npz)")
+        if more_steps is not None and more_steps < 1:
+            raise io.FolderError(f"--steps {more_steps}: must be ≥ 1")
+        config = load_config(folder / io.CONFIG)
+        if config.run.replicas == 1:
+            run = _continue(folder, more_steps, None, locks)
+            _make_ready(run)
+            return _run([run], folder, interrupt, quiet)
+        locks.enter_context(io.FolderLock(folder))
+        runs = [_continue(replica_folder(folder, k), more_steps, c, locks) for k, c in enumerate(replica_configs(config))]
+        steps = {int(r.progress.state.step) for r in runs}
+        if len(steps) > 1:
+            raise io.FolderError(f"{str(folder)!r}: its replicas' checkpoints are at different steps "
+                                 f"({', '.join(str(int(r.progress.state.step)) for r in runs)}); resume them one by one")
+        _check_batchable([r.sim for r in runs])
+        for r in runs:
+            _make_ready(r)
+        data = config.model_dump()
+        data["time"]["steps"] = runs[0].sim.config.time.steps
+        _write_config(folder, to_toml(parse_config(data)))
+        return _run(runs, folder, interrupt, quiet)
+
+
+def _continue(folder: Path, more_steps: Optional[int], batch: Optional[RunConfig], locks: ExitStack) -> _Run:
+    """The run in ``folder`` as of its checkpoint, validated (nothing written: :func:`_make_ready`),
+    to go on to ``time.steps``, or ``more_steps`` beyond the checkpoint. For a replica,
+    ``batch`` is its config as the batch's config.toml says it: it must be the same run, and its
+    ``time.steps`` and output cadence are the batch's."""
     if not (folder / io.CONFIG).exists() or not any((folder / n).exists() for n in (io.CHECKPOINT, io.CHECKPOINT_PREVIOUS)):
         raise io.FolderError(f"{str(folder)!r}: not a run folder with a checkpoint (config.toml and checkpoint.npz)")
-    with Interrupt() as interrupt, io.FolderLock(folder):
-        config = load_config(folder / io.CONFIG)
-        ck = io.load_checkpoint(folder, report=_report)
-        stored = str(ck["config"])
-        _check_same_run(tomllib.loads(to_toml(config)), _resolved(stored, folder), folder)
-        step = int(ck["step"])
-        if more_steps is not None:
-            if more_steps < 1:
-                raise io.FolderError(f"--steps {more_steps}: must be ≥ 1")
-            data = config.model_dump()
-            data["time"]["steps"] = step + more_steps
-            config = parse_config(data)  # the cross-key checks on the new length
-        sim = build(config)
-        state = sim.stepper.init(jnp.asarray(ck["X"]), jnp.asarray(ck["u_hat"]))._replace(step=jnp.asarray(ck["step"]))
-        if state.X.shape != sim.X0.shape or state.u_hat.shape != (3,) + sim.fluid.grid.spectral_shape:
-            raise io.FolderError(f"{str(folder / io.CHECKPOINT)!r}: its state does not fit config.toml "
-                                 f"(positions {state.X.shape}, expected {sim.X0.shape})")
-        n_records, n_snapshots = int(ck["n_records"]), int(ck["n_snapshots"])
-        if n_records:
-            _check_trajectory(folder, n_records, n_snapshots)
-        text = to_toml(config)
-        io.atomic_write_bytes(folder / io.CONFIG, lambda f: f.write(text.encode()))
-        if n_records:
-            io.truncate_trajectory(folder, n_records, n_snapshots)
-        else:  # stopped before the step-0 record: start the trajectory again
-            io.create_trajectory(folder, sim.faces)
-        progress = RunProgress(state, n_records, n_snapshots, ck["modal_sum"])
-        return _run(sim, folder, progress, text, interrupt, quiet)
+    locks.enter_context(io.FolderLock(folder))
+    config = load_config(folder / io.CONFIG)
+    if batch is not None:
+        _check_same_run(tomllib.loads(to_toml(batch)), tomllib.loads(to_toml(config)), folder)
+        config = batch
+    ck = io.load_checkpoint(folder, report=_report)
+    _check_same_run(tomllib.loads(to_toml(config)), _resolved(str(ck["config"]), folder), folder)
+    step = int(ck["step"])
+    if more_steps is not None:
+        data = config.model_dump()
+        data["time"]["steps"] = step + more_steps
+        config = parse_config(data)  # the cross-key checks on the new length
+    sim = build(config)
+    state = sim.stepper.init(jnp.asarray(ck["X"]), jnp.asarray(ck["u_hat"]))._replace(step=jnp.asarray(ck["step"]))
+    if state.X.shape != sim.X0.shape or state.u_hat.shape != (3,) + sim.fluid.grid.spectral_shape:
+        raise io.FolderError(f"{str(folder / io.CHECKPOINT)!r}: its state does not fit config.toml "
+                             f"(positions {state.X.shape}, expected {sim.X0.shape})")
+    n_records, n_snapshots = int(ck["n_records"]), int(ck["n_snapshots"])
+    if n_records:
+        _check_trajectory(folder, n_records, n_snapshots)
+    return _Run(sim, folder, RunProgress(state, n_records, n_snapshots, ck["modal_sum"]), to_toml(config))
+
+
+def _make_ready(run: _Run):
+    """Write a validated run's config.toml and cut its trajectory back to its checkpoint."""
+    _write_config(run.folder, run.text)
+    if run.progress.n_records:
+        io.truncate_trajectory(run.folder, run.progress.n_records, run.progress.n_snapshots)
+    else:  # stopped before the step-0 record: start the trajectory again
+        io.create_trajectory(run.folder, run.sim.faces)
+
+
+def _write_config(folder: Path, text: str):
+    io.atomic_write_bytes(folder / io.CONFIG, lambda f: f.write(text.encode()))
+
+
+def _check_batchable(sims):
+    """Replicas run as one program need one step: refuse replicas whose steps differ (a default
+    derived from the initial positions, such as mc.step_size, can differ between replicas)."""
+    first = sims[0].stepper
+    leaves, tree = jax.tree_util.tree_flatten(first)
+    for index, sim in enumerate(sims[1:], 1):
+        other, other_tree = jax.tree_util.tree_flatten(sim.stepper)
+        if other_tree != tree or not all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(leaves, other)):
+            raise ConfigError(f"run.replicas = {len(sims)}: replica {index}'s step differs from replica 0's (a default "
+                              "that depends on the initial positions, such as mc.step_size or mc.dilation_step or "
+                              "implicit.slip_substeps); set it in the config")
 
 
 def _resolved(config_text: str, folder: Path) -> dict:
@@ -139,18 +220,27 @@ def _check_trajectory(folder: Path, n_records: int, n_snapshots: int):
                              f"fewer than the checkpoint's {n_records} and {n_snapshots}")
 
 
-def _run(sim: Simulation, folder: Path, progress: RunProgress, text: str, interrupt: Interrupt, quiet: bool) -> Outcome:
-    writers = [io.TrajectoryWriter(folder), io.CheckpointWriter(folder, text)]
-    if progress.n_records == 0:  # the step-0 record
-        state = progress.state
-        record = jax.tree_util.tree_map(lambda v: np.asarray(v)[None], jax.jit(sim.observe)(sim.stepper, state))
-        record["step"] = np.asarray(state.step)[None]
-        modal = progress.modal_sum if sim.accumulate is None else np.asarray(jax.jit(sim.accumulate)(sim.stepper, state))
-        progress = RunProgress(state, 1, 1, modal)
-        for w in writers:
-            w.block(sim, record, progress)
+def _run(runs: list, folder: Path, interrupt: Interrupt, quiet: bool) -> Outcome:
+    """Run ``runs`` (one, or a batch's replicas) to their ``time.steps``; a batch writes
+    ensemble.json in ``folder`` at the end. The outcome: interrupted, else diverged if any
+    replica diverged, else done."""
+    writers = []
+    for index, r in enumerate(runs):
+        writers.append([io.TrajectoryWriter(r.folder), io.CheckpointWriter(r.folder, r.text)])
+        if r.progress.n_records == 0:  # the step-0 record
+            sim, state = r.sim, r.progress.state
+            record = jax.tree_util.tree_map(lambda v: np.asarray(v)[None], jax.jit(sim.observe)(sim.stepper, state))
+            record["step"] = np.asarray(state.step)[None]
+            modal = r.progress.modal_sum if sim.accumulate is None else np.asarray(jax.jit(sim.accumulate)(sim.stepper, state))
+            runs[index] = r._replace(progress=RunProgress(state, 1, 1, modal))
+            for w in writers[-1]:
+                w.block(sim, record, runs[index].progress)
     show = not quiet and sys.stderr.isatty()
-    outcome = run_loop(sim, progress, sim.config.time.steps, writers, interrupt, show_progress=show)
+    outcomes = run_loop([r.sim for r in runs], [r.progress for r in runs], runs[0].sim.config.time.steps, writers,
+                        interrupt, show_progress=show)
+    if len(runs) > 1:
+        io.write_ensemble_summary(folder, [r.folder for r in runs], [o.value for o in outcomes])
+    outcome = next((o for o in (Outcome.INTERRUPTED, Outcome.DIVERGED) if o in outcomes), Outcome.DONE)
     if outcome is Outcome.INTERRUPTED:
         _report(f"interrupted; resume with `sibm resume {folder}`")
     return outcome

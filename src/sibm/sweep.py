@@ -118,9 +118,12 @@ def plan(config: RunConfig, varied: list[tuple[str, list]], seeds: list[int], fo
     pts = points(varied, seeds)
     for p in pts:
         try:
-            parse_config(apply_overrides(base, p.overrides))
+            point = parse_config(apply_overrides(base, p.overrides))
         except ConfigError as error:
             raise ConfigError(f"sweep point {p.name} ({', '.join(p.overrides)}): {error}") from None
+        if point.run.replicas > 1:
+            raise ConfigError(f"sweep point {p.name}: run.replicas = {point.run.replicas}; a sweep's copies are its "
+                              "--seeds (one run folder per point and seed)")
     spec = {"config": base_text, "vary": [[k, v] for k, v in varied], "seeds": list(seeds),
             "points": [{"name": p.name, "values": p.values, "overrides": list(p.overrides)} for p in pts]}
     path = folder / SWEEP

@@ -124,12 +124,21 @@ def dimer_pressure(n_dimers, R, K, kT):
     return float(kT * n_dimers * dz_dR / (z * 4 * np.pi * R**2))
 
 
-def dimer_equilibrium_radius(n_dimers, K, kT, sigma, tolerance: float = 1e-12):
-    """R with 2σ/R = :func:`dimer_pressure` (the tension's pressure (4.17) against the dimers'
-    osmotic pressure, hard wall): between (4.19) with N_d (K → ∞) and with 2N_d (K → 0) particles,
-    by bisection in ln R."""
-    lo, hi = 0.99 * equilibrium_radius(n_dimers, kT, sigma), 1.01 * equilibrium_radius(2 * n_dimers, kT, sigma)
-    balance = lambda R: dimer_pressure(n_dimers, R, K, kT) - 2 * sigma / R  # noqa: E731  decreasing past the root
+def offset_wall_radius(radius, offset):
+    """R with R(R − d) = R₀²: the equilibrium (4.19) R₀ when the solutes can reach only the ball
+    of radius R − d (a wall of effective thickness d = ``offset``; d = 0 gives R₀)."""
+    return 0.5 * (offset + np.sqrt(offset**2 + 4 * np.asarray(radius, dtype=float) ** 2))
+
+
+def dimer_equilibrium_radius(n_dimers, K, kT, sigma, tolerance: float = 1e-12, wall_offset: float = 0.0):
+    """R where the free energy 4πσR² − N_d k_BT ln z(R − d) is stationary: 2σR/a² =
+    :func:`dimer_pressure` at a = R − d (the tension's pressure (4.17) against the dimers' osmotic
+    pressure in the ball of radius a the solutes reach; d = ``wall_offset``, 0 for the hard wall):
+    between :func:`offset_wall_radius` of (4.19) with N_d (K → ∞) and with 2N_d (K → 0)
+    particles, by bisection in ln R."""
+    lo = 0.99 * offset_wall_radius(equilibrium_radius(n_dimers, kT, sigma), wall_offset)
+    hi = 1.01 * offset_wall_radius(equilibrium_radius(2 * n_dimers, kT, sigma), wall_offset)
+    balance = lambda R: dimer_pressure(n_dimers, R - wall_offset, K, kT) - 2 * sigma * R / (R - wall_offset) ** 2  # noqa: E731
     while np.log(hi / lo) > tolerance:
         mid = np.sqrt(lo * hi)
         lo, hi = (mid, hi) if balance(mid) > 0 else (lo, mid)
