@@ -25,13 +25,19 @@ SYSTEMS = {"fluid + 742 points": lambda N: free_points(N, 742),
            "vesicle 2562 + 100 solutes": lambda N: vesicle(N, 4, 100)}
 
 
+POINTS = {"fluid + 742 points": 742, "vesicle 642 + 100 solutes": 742, "vesicle 2562 + 100 solutes": 2662}
+
+
 def step_against_floor(args):
+    # every floor first: right after JAX work, XLA's spinning worker threads slow SciPy and NumPy
+    # on a 2-core machine by up to 3× (measured), which would flatter the ratios
+    floors = {(N, n): floor_times(N, n, args.repeat) for N in args.sizes for n in sorted(set(POINTS.values()))}
     for name, make in SYSTEMS.items():
         print(f"\n## {name} (ms; ratio to the floor's part)")
         for N in args.sizes:
             sim = make(N)
             parts = system_times(sim, args.repeat, args.steps)
-            floor = floor_times(N, len(sim.X0), args.repeat)
+            floor = floors[N, len(sim.X0)]
             total_floor = sum(floor.values())
             fft_floor = floor["forward FFT, 3 fields"] + floor["inverse FFT, 3 fields"]
             noise_floor = next(v for k, v in floor.items() if k.startswith("normals"))

@@ -48,7 +48,8 @@ def main():
     K = np.geomspace(rows[0]["solutes.spring_k"] / 10, rows[-1]["solutes.spring_k"] * 10, 120)
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.errorbar([axis(r["solutes.spring_k"]) for r in rows], [r["radius.mean"] for r in rows],
-                yerr=[r["radius.stderr"] for r in rows], fmt="o", capsize=3, color="C3", label="simulation (mean ± SE)")
+                yerr=[r["radius.stderr"] for r in rows], fmt="o", capsize=3, color="C3",
+                label=f"{'Monte Carlo' if config.time.scheme == 'mc' else 'SIBM'} (mean ± SE)")
     ax.plot([axis(k) for k in K], [theory.dimer_equilibrium_radius(n // 2, k, kT, sigma) for k in K], "k-", lw=1,
             label="theory, hard wall")
     ax.plot([axis(k) for k in K], [theory.dimer_equilibrium_radius(n // 2, k, kT, sigma, wall_offset=d) for k in K],

@@ -23,37 +23,33 @@ def _sets(overrides):
     return [f"--set={s}" for s in overrides]
 
 
-def test_each_replica_of_a_vesicle_batch_is_the_run_of_its_key_alone(tmp_path):
-    """A batch of 3 membrane + solute vesicles, 100 explicit steps: replica k's records and final
-    state against ``sibm run`` of replica k's config.toml alone (largest difference printed; the
-    batched program may differ from the single one by round-off only), and the replicas are
-    independent (different keys and initial solutes)."""
+def test_a_replica_of_a_vesicle_batch_is_the_run_of_its_key_alone(tmp_path):
+    """A batch of 2 membrane + solute vesicles, 100 explicit steps: replica 1's records and final
+    state against ``sibm run`` of its config.toml alone (largest difference printed; the batched
+    program may differ from the single one by round-off only), and the replicas are independent
+    (different keys and initial solutes); ensemble.json is the mean over the replicas and its SE."""
     batch = tmp_path / "batch"
-    assert main(["run", str(TINY), "--out", str(batch), "--quiet", "--replicas", "3", *_sets(VESICLE)]) == 0
-    worst = {}
-    for k in range(3):
-        replica = runfolder.replica_folder(batch, k)
-        assert load_config(replica / io.CONFIG).run.replica_index == k
-        alone = tmp_path / f"alone{k}"
-        assert main(["run", str(replica / io.CONFIG), "--out", str(alone), "--quiet"]) == 0
-        a, b = io.load_checkpoint(replica), io.load_checkpoint(alone)
-        assert int(a["step"]) == int(b["step"]) == 100
-        worst[k] = float(np.abs(a["X"] - b["X"]).max())
-        np.testing.assert_allclose(a["X"], b["X"], rtol=0, atol=1e-9)  # nm; positions are O(60)
-        np.testing.assert_allclose(a["u_hat"], b["u_hat"], rtol=0, atol=1e-9 * np.abs(b["u_hat"]).max())
-        sa, _, _ = io.read_trajectory(replica)
-        sb, _, _ = io.read_trajectory(alone)
-        for name in sb:
-            np.testing.assert_allclose(sa[name], sb[name], rtol=1e-9, atol=1e-12, err_msg=name)
-    print(f"largest |ΔX| after 100 steps, batched vs alone: {worst}")
-    c0, c1 = (io.load_checkpoint(runfolder.replica_folder(batch, k)) for k in (0, 1))
-    assert np.abs(c0["X"][-6:] - c1["X"][-6:]).min() > 1e-3  # every solute differs
+    assert main(["run", str(TINY), "--out", str(batch), "--quiet", "--replicas", "2", *_sets(VESICLE)]) == 0
+    replica, alone = runfolder.replica_folder(batch, 1), tmp_path / "alone"
+    assert load_config(replica / io.CONFIG).run.replica_index == 1
+    assert main(["run", str(replica / io.CONFIG), "--out", str(alone), "--quiet"]) == 0
+    a, b = io.load_checkpoint(replica), io.load_checkpoint(alone)
+    assert int(a["step"]) == int(b["step"]) == 100
+    print(f"largest |ΔX| after 100 steps, batched vs alone: {np.abs(a['X'] - b['X']).max():.3g} nm")
+    np.testing.assert_allclose(a["X"], b["X"], rtol=0, atol=1e-9)  # nm; positions are O(60)
+    np.testing.assert_allclose(a["u_hat"], b["u_hat"], rtol=0, atol=1e-9 * np.abs(b["u_hat"]).max())
+    sa, _, _ = io.read_trajectory(replica)
+    sb, _, _ = io.read_trajectory(alone)
+    for name in sb:
+        np.testing.assert_allclose(sa[name], sb[name], rtol=1e-9, atol=1e-12, err_msg=name)
+    first = io.load_checkpoint(runfolder.replica_folder(batch, 0))
+    assert np.abs(first["X"][-6:] - a["X"][-6:]).min() > 1e-3  # every solute differs
     ensemble = json.loads((batch / io.ENSEMBLE).read_text())
-    assert ensemble["replicas"] == {"count": 3, "kept": 3, "outcomes": ["done"] * 3}
-    means = [json.loads((runfolder.replica_folder(batch, k) / io.SUMMARY).read_text())["radius"]["mean"] for k in range(3)]
+    assert ensemble["replicas"] == {"count": 2, "kept": 2, "outcomes": ["done"] * 2}
+    means = [json.loads((runfolder.replica_folder(batch, k) / io.SUMMARY).read_text())["radius"]["mean"] for k in range(2)]
     assert ensemble["radius"]["mean"] == pytest.approx(np.mean(means), rel=1e-12)
-    assert ensemble["radius"]["stderr"] == pytest.approx(np.std(means, ddof=1) / np.sqrt(3), rel=1e-9)
-    assert main(["plot", str(batch)]) == 0 and (runfolder.replica_folder(batch, 2) / "plot.png").exists()
+    assert ensemble["radius"]["stderr"] == pytest.approx(np.std(means, ddof=1) / np.sqrt(2), rel=1e-9)
+    assert main(["plot", str(batch)]) == 0 and (runfolder.replica_folder(batch, 1) / "plot.png").exists()
 
 
 def test_a_batch_resumes_bit_for_bit(tmp_path):

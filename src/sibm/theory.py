@@ -1,5 +1,7 @@
 """Theoretical predictions for a spherical vesicle under surface tension, §4.3."""
 
+import functools
+
 import numpy as np
 
 
@@ -100,8 +102,14 @@ def _dimer_quadrature(R, K, kT, nodes: int = 400):
     """Gauss–Legendre nodes and weights on [0, r_max] for the integrals over the bond length r,
     r_max = min(2R, 40 s) with s = (k_BT/K)^½ the bond's thermal length."""
     r_max = 2 * R if K <= 0 else min(2 * R, 40 * np.sqrt(kT / K))
-    x, w = np.polynomial.legendre.leggauss(nodes)
+    x, w = _gauss_legendre(nodes)
     return 0.5 * r_max * (x + 1), 0.5 * r_max * w
+
+
+@functools.lru_cache(maxsize=4)
+def _gauss_legendre(nodes: int):
+    """Gauss–Legendre nodes and weights on [−1, 1] (computed once: an eigenproblem of size ``nodes``)."""
+    return np.polynomial.legendre.leggauss(nodes)
 
 
 def dimer_partition_function(R, K, kT):
