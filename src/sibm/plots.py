@@ -25,18 +25,20 @@ def plot_run(folder: Path) -> list[Path]:
     path = folder / "plot.png"
     if "radius" in series:
         fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-        n = config.solutes.count
-        lines = {f"N_p = {n}": n}
-        if config.solutes.dimers:
-            lines = {f"{n // 2} dimers as N_p/2": n // 2, f"{n} monomers": n}
+        n, sigma = config.solutes.count, config.membrane.sigma
+        lines = [(f"(4.19), N_p = {n}", theory.equilibrium_radius(n, kT, sigma) if n else np.nan, n)]
+        if config.solutes.dimers:  # the dimers' theory at their K (hard wall, docs/theory.md), and the monomers'
+            K = config.solutes.spring_k
+            lines = [(f"{n // 2} dimers, K = {K:g}, hard wall", theory.dimer_equilibrium_radius(n // 2, K, kT, sigma)
+                      if K > 0 else theory.equilibrium_radius(n, kT, sigma), None),
+                     (f"(4.19), {n} monomers", theory.equilibrium_radius(n, kT, sigma), n)]
         a.plot(t, series["radius"], lw=0.8)
         b.plot(t, series["volume"], lw=0.8)
         n_vertices = snapshots["membrane"].shape[1]
-        for label, count in lines.items():
-            R = theory.equilibrium_radius(count, kT, config.membrane.sigma) if count else np.nan
-            a.axhline(R, ls="--", color="k", lw=0.8, label=f"(4.19), {label}: {R:.1f} nm")
-            b.axhline(4 * np.pi / 3 * R**3, ls="--", color="k", lw=0.8)
-            if not config.membrane.scale_entropy_correction:  # the literal model: the vertices push too
+        for style, (label, R, count) in zip(("--", "-."), lines):
+            a.axhline(R, ls=style, color="k", lw=0.8, label=f"{label}: {R:.1f} nm")
+            b.axhline(4 * np.pi / 3 * R**3, ls=style, color="k", lw=0.8)
+            if count is not None and not config.membrane.scale_entropy_correction:  # the literal model: the vertices push too
                 R = theory.discrete_equilibrium_radius(count, n_vertices, kT, config.membrane.sigma)
                 a.axhline(R, ls=":", color="C2", lw=0.8, label=f"with the {n_vertices} vertices' entropy, {label}: {R:.1f} nm")
                 b.axhline(4 * np.pi / 3 * R**3, ls=":", color="C2", lw=0.8)
