@@ -47,6 +47,11 @@ def step_against_floor(args):
             for part, ms in parts.items():
                 if part == "step (total)":
                     continue
+                if part.startswith("fluid fused"):
+                    alone = sum(parts[k] for k in ("FFT pair, 3 fields", "noise", "fluid update"))
+                    print(f"  {part:22s} {ms:9.2f}  {100 * ms / parts['step (total)']:5.1f} % of the step  "
+                          f"(its parts alone: {alone:.2f})")
+                    continue
                 ratio = f"  {ms / against[part]:.2f} × its floor" if part in against else ""
                 print(f"  {part:22s} {ms:9.2f}  {100 * ms / parts['step (total)']:5.1f} % of the step{ratio}")
 

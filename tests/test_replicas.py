@@ -64,15 +64,17 @@ def test_a_batch_resumes_bit_for_bit(tmp_path):
 
 
 def test_a_replica_that_diverges_stops_alone(tmp_path, monkeypatch):
-    """A guard that fails from step 20 on where the first solute starts farthest in x: that
+    """A guard that fails at steps 20–40 where the first solute starts farthest in x: that
     replica is written as a diverged run (last_good.npz, its checkpoint before the failure) while
-    the other two run to the end, and the ensemble leaves it out."""
+    the other two run to the end, and the ensemble leaves it out; resumed and extended, the batch
+    leaves that replica where it stopped."""
     config = load_config(TINY, ["run.replicas=3", "time.steps=40", "output.checkpoint_every=10"])
     x = np.array([builder.build(c).X0[0, 0] for c in replica_configs(config)])
     order = np.argsort(x)
     assert x[order[2]] - x[order[1]] > 2.0  # nm: far more than a solute moves in 40 ns
     threshold = 0.5 * (x[order[2]] + x[order[1]])
-    guard = Guard("test: the first solute is too far in x", lambda system, s: (s.step >= 20) & (s.X[0, 0] > threshold))
+    guard = Guard("test: the first solute is too far in x",  # checked at steps 20–40 only
+                  lambda system, s: (s.step >= 20) & (s.step <= 40) & (s.X[0, 0] > threshold))
     built = builder.build
     monkeypatch.setattr(runfolder, "build", lambda c: dataclasses.replace(built(c), guards=built(c).guards + (guard,)))
     out = tmp_path / "batch"
@@ -84,6 +86,23 @@ def test_a_replica_that_diverges_stops_alone(tmp_path, monkeypatch):
     assert (runfolder.replica_folder(out, int(order[2])) / "last_good.npz").exists()
     ensemble = json.loads((out / io.ENSEMBLE).read_text())
     assert ensemble["replicas"] == {"count": 3, "kept": 2, "outcomes": expected}
+    # the batch resumes and extends: the diverged replica stays where it stopped
+    assert runfolder.resume(out, more_steps=20, quiet=True).value == "diverged"
+    steps = [int(io.load_checkpoint(runfolder.replica_folder(out, k))["step"]) for k in range(3)]
+    assert steps == [10 if o == "diverged" else 60 for o in expected]
+    assert json.loads((out / io.ENSEMBLE).read_text())["replicas"]["outcomes"] == expected
+
+
+def test_a_batch_refuses_a_changed_replica_count_or_physics(tmp_path):
+    out = tmp_path / "batch"
+    assert main(["run", str(TINY), "--out", str(out), "--quiet", "--replicas", "2", "--set=time.steps=10"]) == 0
+    text = (out / io.CONFIG).read_text()
+    (out / io.CONFIG).write_text(text.replace("replicas = 2", "replicas = 3"))
+    with pytest.raises(io.FolderError, match="run.replicas = 3, but the folder holds 2 replica"):
+        runfolder.resume(out, more_steps=10, quiet=True)
+    (out / io.CONFIG).write_text(text.replace("mu = 463000.0", "mu = 400000.0"))
+    with pytest.raises(io.FolderError, match=r"fluid.mu = 400000.0 differs from replica_000/config.toml's 463000.0"):
+        runfolder.resume(out, more_steps=10, quiet=True)
 
 
 def test_replica_settings_are_checked():
@@ -91,3 +110,12 @@ def test_replica_settings_are_checked():
         parse_config({"run": {"replicas": 2, "replica_index": 0}})
     with pytest.raises(ConfigError, match="run.replicas = 0"):
         parse_config({"run": {"replicas": 0}})
+
+
+def test_replicas_whose_steps_differ_are_refused():
+    """The batch runs replica 0's step for all: two sims whose steps differ (here Δt, as a default
+    derived from the initial positions could) are refused naming the replica."""
+    sims = [builder.build(load_config(TINY, [f"time.dt={dt}"])) for dt in (1.0, 0.5)]
+    with pytest.raises(ConfigError, match="replica 1's step differs from replica 0's"):
+        runfolder._check_batchable(sims)
+    runfolder._check_batchable([sims[0], builder.build(load_config(TINY, ["seed=5"]))])  # other seed: same step

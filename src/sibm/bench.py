@@ -118,7 +118,9 @@ def floor_times(N: int, n_points: int, repeat: int) -> dict:
 def system_times(sim, repeat: int, steps: int = 20) -> dict:
     """One step of ``sim`` (its scheme's ``step``, ``steps`` fused under ``lax.fori_loop``) and
     the parts of the explicit step, ms, median of ``repeat``: forces −∇Ẽ, stencil, spread + drift,
-    the FFT pair, the noise, the fluid update, interpolation, the slip update."""
+    the FFT pair, the noise, the fluid update, interpolation, the slip update, and the fluid's part
+    fused as in the step (noise, forward FFT, update, inverse FFT), which the step's total minus the
+    sum of the parts cannot be told apart from without."""
     stepper, fluid, grid = sim.stepper, sim.fluid, sim.fluid.grid
     state, key = sim.initial_state(), jax.random.key(0)
     X, c = state.X, fluid.kernel_width
@@ -137,6 +139,9 @@ def system_times(sim, repeat: int, steps: int = 20) -> dict:
         "fluid update": timed(jax.jit(lambda u, w: fluid_step(stepper.coefficients, u, u, w)), state.u_hat, noise,
                               repeat=repeat),
         "interpolate": timed(jax.jit(lambda st, u: interpolate(st, u, grid)), stencil, field, repeat=repeat),
+        "fluid fused (noise, FFTs, update)": timed(jax.jit(lambda u, f, k: fluid_step(
+            stepper.coefficients, u, to_spectral(f, grid), draw_noise(stepper.coefficients, k, grid))[1]), state.u_hat,
+            field, key, repeat=repeat),
         "slip update": timed(jax.jit(lambda x, k, f: stepper.slip_update(x, k, f, stepper.dt)[0]), X, key, F,
                              repeat=repeat),
     }

@@ -266,7 +266,12 @@ def _plot(args):
         for path in paths:
             print(f"wrote {path}")
         return EXIT_OK
-    replicas = sorted(folder.glob("replica_[0-9][0-9][0-9]")) if not (folder / "trajectory.h5").exists() else []
+    from sibm.runfolder import replica_folder
+
+    replicas = []
+    if not (folder / "trajectory.h5").exists() and (folder / "config.toml").exists():
+        count = load_config(folder / "config.toml").run.replicas
+        replicas = [replica_folder(folder, k) for k in range(count)] if count > 1 else []
     for run in replicas or [folder]:  # a batch: each replica's figures in its folder
         if not (run / "trajectory.h5").exists():
             raise ConfigError(f"{str(run)!r}: no trajectory.h5 to plot")

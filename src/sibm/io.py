@@ -120,6 +120,8 @@ def atomic_write_bytes(path: Path, write):
 
 CHECKPOINT_PREVIOUS = "checkpoint.prev.npz"
 LOCK = ".lock"
+LAST_GOOD = "last_good.npz"
+"""Written when a run diverges: its presence marks a run (or a batch's replica) that diverged."""
 
 
 class FolderError(ConfigError):
@@ -244,7 +246,7 @@ class CheckpointWriter:
 
     def diverged(self, sim, error, progress):
         good = error.last_good
-        atomic_write_bytes(self.folder / "last_good.npz", lambda f: np.savez(
+        atomic_write_bytes(self.folder / LAST_GOOD, lambda f: np.savez(
             f, u_hat=np.asarray(good.u_hat), X=np.asarray(good.X), step=np.asarray(good.step)))
 
     def finish(self, sim, progress, outcome):

@@ -290,7 +290,7 @@ class Interrupt:
 
 
 def run_loop(sims: Sequence, progresses: Sequence[RunProgress], target_step: int, writers: Sequence[Sequence],
-             interrupt: Interrupt, show_progress: bool = False) -> list:
+             interrupt: Interrupt, show_progress: bool = False, stopped: Sequence[bool] = ()) -> list:
     """Blocks of ``output.checkpoint_every`` steps (the last may be shorter) from ``progresses`` to
     ``target_step``, recorded every ``output.every`` steps after each stretch of steps, for one run
     or the replicas of a batch (``sims``, their progress and writers, all at the same step; the
@@ -298,19 +298,23 @@ def run_loop(sims: Sequence, progresses: Sequence[RunProgress], target_step: int
     ``block(sim, records, progress)`` is called with its updated :class:`RunProgress`; on
     divergence ``diverged(sim, error, progress)`` with its progress as of the last block (the error
     carries the records since), and that replica stops while the others go on; at the end
-    ``finish(sim, progress, outcome)``. Returns each replica's :class:`Outcome`."""
+    ``finish(sim, progress, outcome)``. ``stopped`` marks replicas that diverged before (a batch
+    resumed): they stay as they are. A stopped replica's slot in the batch is given a running
+    replica's state, whose block is discarded (so it costs no more than that one). Returns each
+    replica's :class:`Outcome`."""
     out = sims[0].config.output
     template = BlockRunner(sims[0].stepper, sims[0].key, sims[0].observe, out.every, sims[0].status, sims[0].messages,
                            accumulate=sims[0].accumulate, record_after=True)
     runner = BatchRunner(template, [sim.key for sim in sims])
     progresses = list(progresses)
-    step = int(progresses[0].state.step)
+    active = [not s for s in stopped] or [True] * len(sims)
+    outcomes = [Outcome.DONE if a else Outcome.DIVERGED for a in active]
+    step = int(progresses[active.index(True)].state.step) if any(active) else target_step
     printer = ProgressPrinter(target_step, step, show_progress)
-    outcomes = [Outcome.DONE] * len(sims)
-    active = [True] * len(sims)
     while step < target_step and any(active):
         n = min(out.checkpoint_every, target_step - step) // out.every
-        results = runner([p.state for p in progresses], n, active)
+        running = progresses[active.index(True)].state
+        results = runner([p.state if a else running for p, a in zip(progresses, active)], n, active)
         shown = None
         for i, result in enumerate(results):
             if isinstance(result, DivergenceError):

@@ -82,8 +82,6 @@ def start(config: RunConfig, folder: Path, quiet: bool = False) -> Outcome:
         _check_batchable(sims)
         _new_folder(folder)
         locks.enter_context(io.FolderLock(folder))
-        if len(sims) > 1:
-            _write_config(folder, to_toml(config))
         runs = []
         for index, sim in enumerate(sims):
             sub = folder if len(sims) == 1 else replica_folder(folder, index)
@@ -97,6 +95,8 @@ def start(config: RunConfig, folder: Path, quiet: bool = False) -> Outcome:
             io.save_checkpoint(sub, io.checkpoint_arrays(progress, text))
             io.create_trajectory(sub, sim.faces)
             runs.append(_Run(sim, sub, progress, text))
+        if len(sims) > 1:  # last: a batch folder with a config.toml has all its replicas
+            _write_config(folder, to_toml(config))
         return _run(runs, folder, interrupt, quiet)
 
 
@@ -115,18 +115,40 @@ def resume(folder: Path, more_steps: Optional[int] = None, quiet: bool = False) 
             _make_ready(run)
             return _run([run], folder, interrupt, quiet)
         locks.enter_context(io.FolderLock(folder))
-        runs = [_continue(replica_folder(folder, k), more_steps, c, locks) for k, c in enumerate(replica_configs(config))]
-        steps = {int(r.progress.state.step) for r in runs}
-        if len(steps) > 1:
-            raise io.FolderError(f"{str(folder)!r}: its replicas' checkpoints are at different steps "
-                                 f"({', '.join(str(int(r.progress.state.step)) for r in runs)}); resume them one by one")
-        _check_batchable([r.sim for r in runs])
-        for r in runs:
-            _make_ready(r)
+        runs, stopped = _continue_batch(folder, config, more_steps, locks)
         data = config.model_dump()
         data["time"]["steps"] = runs[0].sim.config.time.steps
         _write_config(folder, to_toml(parse_config(data)))
-        return _run(runs, folder, interrupt, quiet)
+        return _run(runs, folder, interrupt, quiet, stopped)
+
+
+def _continue_batch(folder: Path, config: RunConfig, more_steps: Optional[int], locks: ExitStack):
+    """The replicas of the batch in ``folder`` (validated, then made ready) and which of them had
+    diverged (they stay stopped). The running ones must be at one step; the target is the batch's
+    ``time.steps``, or ``more_steps`` beyond that step."""
+    K = config.run.replicas
+    missing = [k for k in range(K) if not (replica_folder(folder, k) / io.CONFIG).exists()]
+    if missing or (replica_folder(folder, K) / io.CONFIG).exists():
+        found = len(list(folder.glob("replica_*")))
+        raise io.FolderError(f"{str(folder / io.CONFIG)!r}: run.replicas = {K}, but the folder holds {found} replica "
+                             f"folder(s); a batch cannot change its number of replicas")
+    stopped = [(replica_folder(folder, k) / io.LAST_GOOD).exists() for k in range(K)]
+    if all(stopped):
+        raise io.FolderError(f"{str(folder)!r}: every replica of the batch diverged (each has {io.LAST_GOOD}); nothing to resume")
+    steps = [int(io.load_checkpoint(replica_folder(folder, k), report=_report)["step"]) for k in range(K)]
+    running = sorted({s for s, d in zip(steps, stopped) if not d})
+    if len(running) > 1:
+        raise io.FolderError(f"{str(folder)!r}: its running replicas' checkpoints are at different steps "
+                             f"({', '.join(map(str, steps))}); resume them one by one")
+    data = config.model_dump()
+    if more_steps is not None:
+        data["time"]["steps"] = running[0] + more_steps
+    runs = [_continue(replica_folder(folder, k), None, c, locks)
+            for k, c in enumerate(replica_configs(parse_config(data)))]
+    _check_batchable([r.sim for r in runs])
+    for r in runs:
+        _make_ready(r)
+    return runs, stopped
 
 
 def _continue(folder: Path, more_steps: Optional[int], batch: Optional[RunConfig], locks: ExitStack) -> _Run:
@@ -139,7 +161,8 @@ def _continue(folder: Path, more_steps: Optional[int], batch: Optional[RunConfig
     locks.enter_context(io.FolderLock(folder))
     config = load_config(folder / io.CONFIG)
     if batch is not None:
-        _check_same_run(tomllib.loads(to_toml(batch)), tomllib.loads(to_toml(config)), folder)
+        _check_same_run(tomllib.loads(to_toml(batch)), tomllib.loads(to_toml(config)), folder.parent,
+                        f"{folder.name}/{io.CONFIG}'s")
         config = batch
     ck = io.load_checkpoint(folder, report=_report)
     _check_same_run(tomllib.loads(to_toml(config)), _resolved(str(ck["config"]), folder), folder)
@@ -195,19 +218,20 @@ def _resolved(config_text: str, folder: Path) -> dict:
                              f"({error})") from None
 
 
-def _check_same_run(current: dict, stored: dict, folder: Path):
-    """Refuse a config.toml edited in a way the checkpoint cannot continue, naming the key."""
+def _check_same_run(current: dict, stored: dict, folder: Path, other: str = "the checkpoint's"):
+    """Refuse ``folder``'s config.toml edited in a way the checkpoint (or, for a batch, a replica:
+    ``other``) cannot continue, naming the key."""
     for section in sorted(set(current) | set(stored)):
         a, b = current.get(section), stored.get(section)
         if not isinstance(a, dict) or not isinstance(b, dict):
             if a != b:
-                raise io.FolderError(f"{str(folder / io.CONFIG)!r}: {section} = {a!r} differs from the checkpoint's {b!r}; "
+                raise io.FolderError(f"{str(folder / io.CONFIG)!r}: {section} = {a!r} differs from {other} {b!r}; "
                                      "only time.steps and the output cadence may change on resume")
             continue
         for key in sorted(set(a) | set(b)):
             if f"{section}.{key}" not in RESUMABLE_KEYS and a.get(key) != b.get(key):
-                raise io.FolderError(f"{str(folder / io.CONFIG)!r}: {section}.{key} = {a.get(key)!r} differs from the "
-                                     f"checkpoint's {b.get(key)!r}; only time.steps and the output cadence may change on resume")
+                raise io.FolderError(f"{str(folder / io.CONFIG)!r}: {section}.{key} = {a.get(key)!r} differs from "
+                                     f"{other} {b.get(key)!r}; only time.steps and the output cadence may change on resume")
 
 
 def _check_trajectory(folder: Path, n_records: int, n_snapshots: int):
@@ -220,24 +244,27 @@ def _check_trajectory(folder: Path, n_records: int, n_snapshots: int):
                              f"fewer than the checkpoint's {n_records} and {n_snapshots}")
 
 
-def _run(runs: list, folder: Path, interrupt: Interrupt, quiet: bool) -> Outcome:
-    """Run ``runs`` (one, or a batch's replicas) to their ``time.steps``; a batch writes
-    ensemble.json in ``folder`` at the end. The outcome: interrupted, else diverged if any
-    replica diverged, else done."""
+def _run(runs: list, folder: Path, interrupt: Interrupt, quiet: bool, stopped=()) -> Outcome:
+    """Run ``runs`` (one, or a batch's replicas, of which ``stopped`` diverged before) to their
+    ``time.steps``; a batch writes ensemble.json in ``folder`` at the end. The outcome:
+    interrupted, else diverged if any replica diverged, else done."""
     writers = []
+    first = runs[0].sim  # the replicas' observers are the same (one config): compile them once
+    observe = jax.jit(first.observe)
+    accumulate = None if first.accumulate is None else jax.jit(first.accumulate)
     for index, r in enumerate(runs):
         writers.append([io.TrajectoryWriter(r.folder), io.CheckpointWriter(r.folder, r.text)])
         if r.progress.n_records == 0:  # the step-0 record
             sim, state = r.sim, r.progress.state
-            record = jax.tree_util.tree_map(lambda v: np.asarray(v)[None], jax.jit(sim.observe)(sim.stepper, state))
+            record = jax.tree_util.tree_map(lambda v: np.asarray(v)[None], observe(sim.stepper, state))
             record["step"] = np.asarray(state.step)[None]
-            modal = r.progress.modal_sum if sim.accumulate is None else np.asarray(jax.jit(sim.accumulate)(sim.stepper, state))
+            modal = r.progress.modal_sum if accumulate is None else np.asarray(accumulate(sim.stepper, state))
             runs[index] = r._replace(progress=RunProgress(state, 1, 1, modal))
             for w in writers[-1]:
                 w.block(sim, record, runs[index].progress)
     show = not quiet and sys.stderr.isatty()
     outcomes = run_loop([r.sim for r in runs], [r.progress for r in runs], runs[0].sim.config.time.steps, writers,
-                        interrupt, show_progress=show)
+                        interrupt, show_progress=show, stopped=stopped)
     if len(runs) > 1:
         io.write_ensemble_summary(folder, [r.folder for r in runs], [o.value for o in outcomes])
     outcome = next((o for o in (Outcome.INTERRUPTED, Outcome.DIVERGED) if o in outcomes), Outcome.DONE)

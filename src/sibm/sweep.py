@@ -156,7 +156,7 @@ def point_state(folder: Path) -> str:
     'unfinished' (resumable from its checkpoint)."""
     if not (folder / io.CONFIG).exists():
         return "new"
-    if (folder / "last_good.npz").exists():
+    if (folder / io.LAST_GOOD).exists():
         return "diverged"
     config = tomllib.loads((folder / io.CONFIG).read_text())
     ck = io.load_checkpoint(folder)
