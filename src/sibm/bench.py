@@ -74,7 +74,8 @@ def table(rows: dict, sizes) -> str:
 
 VESICLE_CONFIG = Path(__file__).resolve().parents[2] / "examples" / "table1_np100.toml"
 """The vesicle of the benchmarks (κ_b = 20 k_BT, Table 2's σ and κ_s, normal slip, membrane
-confinement); its size, solutes and grid are set by :func:`vesicle`."""
+confinement); its size, solutes and grid are set by :func:`vesicle`. In a source checkout (the
+benchmarks run from one; an installed wheel has no examples/)."""
 
 
 def vesicle_config(N: int, subdivisions: int, n_solutes: int, config: Path = VESICLE_CONFIG):
