@@ -29,8 +29,8 @@ POINTS = {"fluid + 742 points": 742, "vesicle 642 + 100 solutes": 742, "vesicle 
 
 
 def step_against_floor(args):
-    # every floor first: right after JAX work, XLA's spinning worker threads slow SciPy and NumPy
-    # on a 2-core machine by up to 3× (measured), which would flatter the ratios
+    # every floor first, before any JAX work: XLA's worker threads may still spin right after it
+    # and slow SciPy and NumPy (seen once, not reproduced: docs/performance.md)
     floors = {(N, n): floor_times(N, n, args.repeat) for N in args.sizes for n in sorted(set(POINTS.values()))}
     for name, make in SYSTEMS.items():
         print(f"\n## {name} (ms; ratio to the floor's part)")

@@ -159,15 +159,12 @@ def replica_throughput(config, replicas: int, steps: int, repeat: int) -> float:
     (:class:`sibm.run.BatchRunner`, records every ``steps`` steps as a run would), median of
     ``repeat`` blocks of ``steps`` steps after a warm-up block."""
     from sibm.config import replica_configs
-    from sibm.run import BatchRunner, BlockRunner
+    from sibm.run import BatchRunner
 
     data = config.model_dump()
     data["run"] = {"replicas": replicas, "replica_index": None}
     sims = [build(c) for c in replica_configs(parse_config(data))]
-    first = sims[0]
-    template = BlockRunner(first.stepper, first.key, first.observe, steps, first.status, first.messages,
-                           accumulate=first.accumulate, record_after=True)
-    runner = BatchRunner(template, [sim.key for sim in sims])
+    runner = BatchRunner.of(sims, steps)
     states, active = [sim.initial_state() for sim in sims], [True] * replicas
     ms = timed(lambda: runner(states, 1, active), repeat=repeat)
     return replicas * steps / (ms / 1e3)

@@ -202,6 +202,15 @@ class BatchRunner:
         self.runners = tuple(runner.with_key(k) for k in keys)
         self.keys = jnp.stack(list(keys))
 
+    @classmethod
+    def of(cls, sims: Sequence, every: int) -> "BatchRunner":
+        """The runner of a run's or a batch's :class:`sibm.builder.Simulation` objects: the first
+        one's step, observers and guard, records every ``every`` steps after each stretch of steps."""
+        first = sims[0]
+        template = BlockRunner(first.stepper, first.key, first.observe, every, first.status, first.messages,
+                               accumulate=first.accumulate, record_after=True)
+        return cls(template, [sim.key for sim in sims])
+
     def __call__(self, states: Sequence[State], n_records: int, active: Sequence[bool]) -> list:
         """Each replica's :class:`BlockResult`, or its :class:`DivergenceError`, or None where
         ``active`` is false (a replica that stopped: it is advanced and its block discarded)."""
@@ -303,9 +312,7 @@ def run_loop(sims: Sequence, progresses: Sequence[RunProgress], target_step: int
     replica's state, whose block is discarded (so it costs no more than that one). Returns each
     replica's :class:`Outcome`."""
     out = sims[0].config.output
-    template = BlockRunner(sims[0].stepper, sims[0].key, sims[0].observe, out.every, sims[0].status, sims[0].messages,
-                           accumulate=sims[0].accumulate, record_after=True)
-    runner = BatchRunner(template, [sim.key for sim in sims])
+    runner = BatchRunner.of(sims, out.every)
     progresses = list(progresses)
     active = [not s for s in stopped] or [True] * len(sims)
     outcomes = [Outcome.DONE if a else Outcome.DIVERGED for a in active]
