@@ -219,3 +219,23 @@ def test_vesicle_and_well_runs_record_their_series_and_plot(tmp_path, extra, exp
 
     root = ET.fromstring(text)  # well-formed XML
     assert root.tag == "Xdmf" and len(root.find("Domain/Grid")) == len(snapshots["time"])
+
+
+def test_compare_agrees_with_itself_and_sees_a_changed_temperature(tmp_path, capsys):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["run", str(TINY), "--out", str(a), "--quiet"]) == 0
+    assert main(["run", str(TINY), "--out", str(b), "--quiet", "--set", "fluid.T=622.32", "--set", "seed=2"]) == 0
+    capsys.readouterr()
+    assert main(["compare", str(a), str(a), "--json"]) == 0
+    same = json.loads(capsys.readouterr().out)
+    assert same["agree"] and "temperature" in same["series"]
+    assert all(row["z"] == 0 and row["ks_statistic"] == 0 for row in same["series"].values())
+    # twice the temperature: the measured fluid temperature differs by ~311 K against SEs of ~10 K
+    assert main(["compare", str(b), str(a), "--series", "temperature", "--json"]) == 4
+    row = json.loads(capsys.readouterr().out)["series"]["temperature"]
+    assert row["z"] > 10 and not row["agree"]
+    assert abs(row["run"]["mean"] / row["reference"]["mean"] - 2) < 0.2
+    assert main(["compare", str(a), str(b), "--series", "radius"]) == 2
+    assert "not recorded by both runs" in capsys.readouterr().err
+    assert main(["compare", str(a), str(tmp_path)]) == 2
+    assert main(["compare", str(a), str(b), "--after", "1e9"]) == 2

@@ -58,3 +58,16 @@ def test_two_sample_ks_counts_correlated_draws_by_their_effective_size():
     test = two_sample_ks(_ar1(phi, n, 100), _ar1(phi, n, 101) + sd)
     assert test.p_value < 1e-3
     assert all(150 < size < 300 for size in test.effective_sizes)  # n/τ_int = 4000/19 = 210
+
+
+def test_compare_z_is_the_difference_in_combined_standard_errors():
+    """Correlated pairs of one law give z with unit spread; independent draws shifted by 0.1 sd,
+    20 000 each, give z = 0.1 / √(2/20 000) = 10 (± 1 per pair)."""
+    from sibm.statistics import compare
+
+    phi, n = 0.9, 4000
+    z = np.array([compare(_ar1(phi, n, 2 * k + 200), _ar1(phi, n, 2 * k + 201)).z for k in range(100)])
+    assert abs(z.std() - 1.0) < 4 * 0.07  # the sd of 100 unit normals is 1 ± 0.07
+    rng = np.random.default_rng(5)
+    shifted = [compare(rng.normal(0.1, 1.0, 20_000), rng.normal(0.0, 1.0, 20_000)).z for _ in range(40)]
+    assert abs(np.mean(shifted) - 10.0) < 4 / np.sqrt(40)

@@ -86,8 +86,9 @@ def test_weakest_crossing_is_the_sum_over_vertices_at_the_largest_triangle():
 
 
 def test_check_refuses_a_barrier_too_low_to_hold_the_solutes_over_the_run(capsys):
-    """With a 1 k_BT barrier the weakest crossing (≈ 1.6 k_BT) is below ln(N_p × steps) = 4.8 k_BT:
-    refused (exit 3); with the default 15 k_BT it holds."""
+    """With a 1 k_BT barrier the weakest crossing (≈ 1.6 k_BT at the start, less at the expected
+    equilibrium) is below ln(N_p × attempts) = ln 6 = 1.8 k_BT (20 ns is less than one attempt,
+    c²/D = 206 ns): refused (exit 3); with the default 15 k_BT it holds."""
     from pathlib import Path
 
     tiny = Path(__file__).resolve().parents[1] / "examples" / "tiny.toml"
@@ -97,4 +98,25 @@ def test_check_refuses_a_barrier_too_low_to_hold_the_solutes_over_the_run(capsys
     assert main(args + ["--set=solutes.barrier_kT=1.0"]) == 3
     assert "TOO LOW" in capsys.readouterr().out
     assert main(args) == 0
+    assert "enough" in capsys.readouterr().out
+
+
+def test_check_judges_the_barrier_at_the_swollen_equilibrium_too(capsys):
+    """42 vertices at R = 35 nm hold 12 solutes on the initial mesh (13.8 k_BT > ln(12 × 97) = 7.1:
+    97 attempts c²/D = 206 ns apart in 20 µs), but (4.19) with the soft wall's offset 2c puts the
+    vesicle at 43.3 nm, where the barrier
+    through the largest triangle is below 1 k_BT (a Monte Carlo run of this config lost a solute
+    within 40 moves): refused."""
+    from sibm.cli import _check_vesicle
+
+    data = {"grid": {"N": 16, "L": 125.0}, "time": {"steps": 20000},
+            "membrane": {"enabled": True, "subdivisions": 1, "radius": 35.0, "kappa_b": 5e6, "kappa_s": 1e5,
+                         "gamma": 1e6},
+            "solutes": {"count": 12}, "confinement": {"kind": "membrane"}}
+    assert not _check_vesicle(build(parse_config(data)))
+    out = capsys.readouterr().out
+    assert "costs 13.8 k_BT on the initial mesh" in out and "expected equilibrium R ≈ 43.32 nm" in out
+    assert "TOO LOW" in out and "(97.1 per solute), i.e. barrier > 7.06 k_BT" in out
+    data["membrane"]["subdivisions"] = 2  # 162 vertices: 27 and 17 k_BT, enough
+    assert _check_vesicle(build(parse_config(data)))
     assert "enough" in capsys.readouterr().out

@@ -2,7 +2,7 @@
 
 Exit codes (docs/output.md): 0 done; 1 the run stopped because it diverged (the guard kept the
 last good state); 2 bad input (config, file, folder, or a folder in use), nothing written; 3
-``sibm check``: the time step is unstable; 70 internal error (a bug: one line on stderr, the
+``sibm check``: the time step is unstable; 4 ``sibm compare``: the two runs disagree; 70 internal error (a bug: one line on stderr, the
 traceback in sibm-error.log); 130 interrupted by SIGINT (a checkpoint was written; ``sibm resume``
 continues).
 """
@@ -16,7 +16,7 @@ from typing import Optional
 
 from sibm.config import ConfigError, load_config
 
-EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_UNSTABLE, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 70, 130
+EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_UNSTABLE, EXIT_DISAGREE, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 70, 130
 EXIT_CODES = {"done": EXIT_OK, "diverged": EXIT_DIVERGED, "interrupted": EXIT_INTERRUPTED}
 
 
@@ -232,13 +232,33 @@ def _check_vesicle(sim) -> bool:
               f"τ_V = R²/(4σP) ≈ {float(theory.volume_relaxation_time(R, m.sigma, P)):.4g} ns at R = {R:.4g} nm (4.19)")
     if cfg.confinement.kind != "membrane":
         return True
+    # the barrier on the initial mesh and on the mesh scaled to the expected equilibrium: (4.19) (or the
+    # literal model's radius) moved out by the soft wall's offset ≈ 2c (docs/theory.md); a swelling
+    # vesicle's triangles grow, and the barrier through them falls steeply
     wall = system.term("interaction").params
-    barrier = weakest_crossing_energy(sim.X0[:n_v], system.mesh, float(wall["strength"]), cfg.c, cfg.grid.L) / kT
-    needed = float(np.log(cfg.solutes.count * cfg.time.steps))
+    X = np.asarray(sim.X0[:n_v])
+    center = X.mean(axis=0)
+    R0 = float(np.mean(np.linalg.norm(X - center, axis=1)))
+    R_hard = (theory.equilibrium_radius(cfg.solutes.count, kT, m.sigma) if m.scale_entropy_correction
+              else theory.discrete_equilibrium_radius(cfg.solutes.count, n_v, kT, m.sigma))
+    R_eq = float(theory.offset_wall_radius(R_hard, 2 * cfg.c)) if m.sigma > 0 else R0
+    barriers = [weakest_crossing_energy(center + R / R0 * (X - center), system.mesh, float(wall["strength"]), cfg.c,
+                                        cfg.grid.L) / kT for R in (R0, R_eq)]
+    barrier = min(barriers)
+    # crossing attempts per solute: one per Monte Carlo move; in a dynamic run one per time c²/D a solute
+    # takes to diffuse across the wall's range (D = k_BT/(6πμa), the solute's Stokes–Einstein diffusivity)
+    if cfg.time.scheme == "mc":
+        attempts, per = cfg.time.steps, "move"
+    else:
+        crossing_time = cfg.c**2 * 6 * np.pi * cfg.fluid.mu * cfg.solutes.stokes_radius / kT
+        attempts, per = max(1.0, cfg.time.steps * cfg.time.dt / crossing_time), f"c²/D = {crossing_time:.3g} ns"
+    needed = float(np.log(cfg.solutes.count * attempts))
     held = barrier > needed
-    print(f"confinement: the weakest crossing (the centre of the largest triangle) costs {barrier:.3g} k_BT; "
-          f"{'enough' if held else 'TOO LOW'}: N_p × steps × exp(−barrier/k_BT) must stay below 1, "
-          f"i.e. barrier > ln(N_p × steps) = {needed:.3g} k_BT (refine the mesh or raise solutes.barrier_kT)")
+    print(f"confinement: the weakest crossing (the centre of the largest triangle) costs {barriers[0]:.3g} k_BT on the "
+          f"initial mesh (R = {R0:.4g} nm) and {barriers[1]:.3g} k_BT scaled to the expected equilibrium R ≈ {R_eq:.4g} nm "
+          f"((4.19) with the soft wall's offset 2c); {'enough' if held else 'TOO LOW'}: N_p × attempts × "
+          f"exp(−barrier/k_BT) must stay below 1, with one attempt per {per} ({attempts:.3g} per solute), i.e. barrier > "
+          f"{needed:.3g} k_BT (refine the mesh or raise solutes.barrier_kT; thermal roughness opens some triangles further)")
     return held
 
 
@@ -335,6 +355,71 @@ def _theory(args):
     return EXIT_OK
 
 
+def _equilibrated_run(folder: Path, after: Optional[float]):
+    """A run folder's observables after its equilibration (``output.equilibration``, or ``after``)."""
+    from sibm import io
+
+    if not (folder / io.TRAJECTORY).exists() or not (folder / io.CONFIG).exists():
+        raise ConfigError(f"{str(folder)!r}: not a run folder (needs {io.TRAJECTORY} and {io.CONFIG}; "
+                          "for a batch, name one replica's folder)")
+    after = load_config(folder / io.CONFIG).output.equilibration if after is None else after
+    try:
+        series, _, _ = io.read_trajectory(folder)
+    except OSError as error:  # h5py reports a damaged file as OSError
+        raise ConfigError(f"{str(folder / io.TRAJECTORY)!r}: cannot be read ({error})") from None
+    return io.equilibrated_series(series, after), after
+
+
+def _compare(args):
+    import numpy as np
+
+    from sibm.statistics import compare
+
+    if args.max_z <= 0 or not 0 <= args.min_p < 1:
+        raise ConfigError(f"--max-z {args.max_z} --min-p {args.min_p}: need max-z > 0 and 0 ≤ min-p < 1")
+    (run, run_after), (ref, ref_after) = (_equilibrated_run(Path(args.run), args.after),
+                                          _equilibrated_run(Path(args.reference), args.reference_after))
+    common = [name for name in run if name in ref]
+    names = args.series or common
+    unknown = [name for name in names if name not in common]
+    if unknown:
+        raise ConfigError(f"--series {', '.join(unknown)}: not recorded by both runs (both have: {', '.join(common)})")
+    rows, skipped = {}, {}
+    for name in names:
+        a, b = run[name], ref[name]
+        if min(a.size, b.size) < 2 or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            skipped[name] = f"{a.size} and {b.size} records after equilibration" if min(a.size, b.size) < 2 else "non-finite values"
+            continue
+        c = compare(a, b)
+        rows[name] = {"run": {"mean": c.a.mean, "stderr": c.a.stderr, "n": c.a.n, "tau_int": c.a.tau_int},
+                      "reference": {"mean": c.b.mean, "stderr": c.b.stderr, "n": c.b.n, "tau_int": c.b.tau_int},
+                      "z": c.z, "ks_statistic": c.ks.statistic, "ks_p_value": c.ks.p_value,
+                      "agree": bool(abs(c.z) <= args.max_z and c.ks.p_value >= args.min_p)}
+    if args.series and skipped:
+        raise ConfigError("; ".join(f"--series {name}: cannot be compared ({why})" for name, why in skipped.items()))
+    if not rows:
+        raise ConfigError(f"nothing to compare after the equilibration ({run_after:g} and {ref_after:g}): "
+                          "set --after / --reference-after")
+    agree = all(row["agree"] for row in rows.values())
+    if args.json:
+        print(json.dumps({"run": args.run, "reference": args.reference, "after": run_after, "reference_after": ref_after,
+                          "max_z": args.max_z, "min_p": args.min_p, "series": rows, "not_compared": skipped,
+                          "agree": agree}))
+    else:
+        print(f"{args.run} (time ≥ {run_after:g}) against {args.reference} (time ≥ {ref_after:g}); means ± SE "
+              f"(autocorrelation-corrected), z = difference / combined SE, Kolmogorov–Smirnov D and p on effective sizes")
+        print(f"{'series':<22} {'run':>26} {'reference':>26} {'z':>7} {'D':>6} {'p':>8}")
+        for name, row in rows.items():
+            r, f = row["run"], row["reference"]
+            print(f"{name:<22} {r['mean']:>14.6g} ± {r['stderr']:<9.3g} {f['mean']:>14.6g} ± {f['stderr']:<9.3g} "
+                  f"{row['z']:>7.2f} {row['ks_statistic']:>6.3f} {row['ks_p_value']:>8.2g}  {'' if row['agree'] else 'DIFFERS'}")
+        for name, why in skipped.items():
+            print(f"{name:<22} not compared: {why}")
+        print(f"agree: every |z| ≤ {args.max_z:g} and p ≥ {args.min_p:g}" if agree
+              else f"DISAGREE: some |z| > {args.max_z:g} or p < {args.min_p:g} (marked DIFFERS)")
+    return EXIT_OK if agree else EXIT_DISAGREE
+
+
 def _parameters(args):
     from sibm.config import parameters_markdown
 
@@ -363,7 +448,7 @@ def parser():
     from sibm import units
 
     p = argparse.ArgumentParser(prog="sibm", description="Stochastic immersed boundary method (Wu, Fai, Atzberger & Peskin 2015).",
-                                epilog="exit codes: 0 done, 1 diverged, 2 bad input, 3 unstable (check), 70 internal error, 130 interrupted")
+                                epilog="exit codes: 0 done, 1 diverged, 2 bad input, 3 unstable (check), 4 disagree (compare), 70 internal error, 130 interrupted")
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(q, config=True):
@@ -417,6 +502,17 @@ def parser():
     q.add_argument("--spring-k", type=float, help="dimer spring stiffness K, amu ns^-2")
     q.add_argument("--json", action="store_true", help="print one JSON object (keys include radius in nm, volume in nm³)")
     q.set_defaults(func=_theory)
+    q = sub.add_parser("compare", help="do two runs sample one equilibrium? (a dynamic run against its Monte Carlo "
+                       "reference, docs/mc.md)")
+    q.add_argument("run", help="run folder")
+    q.add_argument("reference", help="run folder to compare with (for instance the same config with time.scheme = mc)")
+    q.add_argument("--series", action="append", metavar="NAME", help="a recorded series (repeat; default: all both record)")
+    q.add_argument("--after", type=float, help="drop the run's records before this time (default its output.equilibration)")
+    q.add_argument("--reference-after", type=float, help="the same for the reference")
+    q.add_argument("--max-z", type=float, default=3.0, help="largest |difference| in combined SEs that agrees (default 3)")
+    q.add_argument("--min-p", type=float, default=0.01, help="smallest Kolmogorov–Smirnov p-value that agrees (default 0.01)")
+    q.add_argument("--json", action="store_true", help="print one JSON object")
+    q.set_defaults(func=_compare)
     q = sub.add_parser("parameters", help="print docs/parameters.md: every config key, its meaning and default")
     q.set_defaults(func=_parameters)
     q = sub.add_parser("bench", help="ms per step at standard sizes")

@@ -260,15 +260,17 @@ def checkpoint_arrays(progress, config_text: str) -> dict:
             "modal_sum": np.asarray(progress.modal_sum), "config": np.asarray(config_text)}
 
 
+def equilibrated_series(series: dict, equilibration_ns: float) -> dict:
+    """Each recorded observable at the records with time ≥ ``equilibration_ns`` (the bookkeeping
+    series time, step and status left out)."""
+    keep = series["time"] >= equilibration_ns
+    return {name: values[keep] for name, values in series.items() if name not in ("time", "step", "status")}
+
+
 def write_summary(folder: Path, series: dict, equilibration_ns: float, extra: dict):
     """``{"NAME": {"mean", "stderr"}}`` over the part of each series after ``equilibration_ns``."""
-    time = series["time"]
-    keep = time >= equilibration_ns
     out = {}
-    for name, values in series.items():
-        if name in ("time", "step", "status"):
-            continue
-        v = values[keep]
+    for name, v in equilibrated_series(series, equilibration_ns).items():
         if v.size >= 2 and np.all(np.isfinite(v)):
             est = mean_stderr(v)
             out[name] = {"mean": est.mean, "stderr": est.stderr}

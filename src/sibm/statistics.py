@@ -66,3 +66,19 @@ def two_sample_ks(a, b) -> TwoSampleTest:
                             - np.searchsorted(sb, grid, side="right") / sb.size)))
     n_e = sizes[0] * sizes[1] / (sizes[0] + sizes[1])
     return TwoSampleTest(D, float(kstwobign.sf(np.sqrt(n_e) * D)), sizes)
+
+
+class Comparison(NamedTuple):
+    a: SeriesEstimate
+    b: SeriesEstimate
+    z: float  # (mean_a − mean_b) / √(SE_a² + SE_b²)
+    ks: TwoSampleTest
+
+
+def compare(a, b) -> Comparison:
+    """Do two correlated series sample one law? Their means with autocorrelation-corrected SEs, the
+    difference in combined SEs, and the effective-size Kolmogorov–Smirnov test (docs/mc.md)."""
+    ea, eb = mean_stderr(a), mean_stderr(b)
+    spread = np.hypot(ea.stderr, eb.stderr)
+    z = (ea.mean - eb.mean) / spread if spread > 0 else (0.0 if ea.mean == eb.mean else np.copysign(np.inf, ea.mean - eb.mean))
+    return Comparison(ea, eb, float(z), two_sample_ks(a, b))
