@@ -8,7 +8,9 @@ dropped. With tension only the scheme reproduces the exact value at Δt = 1 ns; 
 and shear the explicit step overshoots, by an amount that shrinks with Δt.
 
 Run: ``python examples/membrane_area.py`` (tension only, Δt = 1 ns, 20 000 steps), or e.g.
-``python examples/membrane_area.py --kappa-b 5e6 --kappa-s 1e5 --dt 0.25 --steps 40000``.
+``python examples/membrane_area.py --kappa-b 5e6 --kappa-s 1e5 --dt 0.25 --steps 40000``, or with
+the averaged slip noise, which removes the overshoot at Δt = 1 ns:
+``python examples/membrane_area.py --kappa-b 5e6 --kappa-s 1e5 --slip-noise averaged``.
 """
 
 import argparse
@@ -66,12 +68,14 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scheme", choices=("explicit", "implicit"), default="explicit",
                         help="time.scheme (default explicit; docs/implicit.md)")
+    parser.add_argument("--slip-noise", choices=("independent", "averaged"), default="independent",
+                        help="explicit: time.slip_noise (default independent, the paper's; docs/stability.md)")
     parser.add_argument("--slip-substeps", type=int, help="implicit: slip substeps (default automatic)")
     parser.add_argument("--divergence-correction", action="store_true",
                         help="implicit: add k_BT δt ∇·M_eff to each slip substep (docs/implicit.md)")
     args = parser.parse_args(argv)
     start = time.perf_counter()
-    options = {}
+    options = {"slip_noise": args.slip_noise} if args.scheme == "explicit" else {}
     if args.scheme == "implicit":
         options = dict(divergence_correction=args.divergence_correction)
         if args.slip_substeps is not None:

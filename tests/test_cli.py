@@ -126,10 +126,13 @@ def test_resolved_config_reruns_identically(tmp_path):
     assert (a / "config.toml").read_text() == (b / "config.toml").read_text()
 
 
-def test_resume_is_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("slip_noise", ["independent", "averaged"])
+def test_resume_is_bit_for_bit(tmp_path, slip_noise):
+    """Also with the averaged slip noise, whose step n draws step n + 1's 𝒩 from that step's key."""
     full, part = tmp_path / "full", tmp_path / "part"
-    assert main(["run", str(TINY), "--out", str(full), "--quiet"]) == 0
-    assert main(["run", str(TINY), "--out", str(part), "--quiet", "--set", "time.steps=20"]) == 0
+    noise = ["--set", f"time.slip_noise={slip_noise}"]
+    assert main(["run", str(TINY), "--out", str(full), "--quiet", *noise]) == 0
+    assert main(["run", str(TINY), "--out", str(part), "--quiet", "--set", "time.steps=20", *noise]) == 0
     assert main(["resume", str(part), "--steps", "20", "--quiet"]) == 0
     _assert_same_run(full, part)
 

@@ -42,6 +42,15 @@ def test_discrete_radius_reduces_to_4_19_and_to_the_mean_area():
     assert abs(discrete_equilibrium_radius(100, 642, KT, sigma) - 272.2112) < 1e-3  # docs/theory.md
 
 
+def test_stiff_membrane_samples_the_exact_mean_area_with_the_averaged_slip_noise():
+    """Issue 11's statistic: bending 2 k_BT and shear κ_s = 1e5 at Δt = 1 ns, where the explicit
+    step with the paper's independent noise overshoots (82.47 ± 3.89, docs/theory.md); the averaged
+    noise (𝒩ⁿ + 𝒩ⁿ⁺¹)/2 samples the stiff slip modes at their Gibbs variance (docs/stability.md)."""
+    est, exact = _example().mean_area(5e6, 1e5, dt=1.0, steps=20_000, slip_noise="averaged")
+    assert est.stderr < 0.03 * exact
+    assert abs(est.mean - exact) < 3 * est.stderr, (est.mean, est.stderr)
+
+
 @pytest.mark.slow
 def test_stiff_membrane_samples_the_exact_mean_area_with_the_implicit_step():
     """Issue 11's statistic: bending 2 k_BT and shear κ_s = 1e5 at Δt = 1 ns, where the explicit

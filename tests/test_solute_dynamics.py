@@ -24,8 +24,8 @@ from sibm.units import BOLTZMANN, DENSITY, TEMPERATURE, VISCOSITY
 KT = BOLTZMANN * TEMPERATURE
 
 
-def _thermal(grid, system, seed, X0):
-    stepper = make_stepper(Fluid(grid, DENSITY, VISCOSITY, KT, grid.h), system, 1.0)
+def _thermal(grid, system, seed, X0, **options):
+    stepper = make_stepper(Fluid(grid, DENSITY, VISCOSITY, KT, grid.h), system, 1.0, **options)
     key, key0 = jax.random.split(jax.random.key(seed))
     return stepper, key, stepper.init(X0, equilibrium_velocity(stepper.coefficients, key0, grid, DENSITY, KT))
 
@@ -64,6 +64,36 @@ def test_dimer_extension_has_boltzmann_variance():
     mean = np.mean([e.mean for e in estimates])
     stderr = np.sqrt(np.sum([e.stderr**2 for e in estimates])) / n_dimers
     expected = 3 * KT / K / (1 - a / 2)
+    assert stderr < 0.03 * expected
+    assert abs(mean - expected) < 4 * stderr, (mean, expected, stderr)
+
+
+@pytest.mark.parametrize("slip_noise, overheating", [("independent", 4.0), ("averaged", 1.0)])
+def test_averaged_slip_noise_samples_a_stiff_spring_exactly(slip_noise, overheating):
+    """At a = 2KΔt/γ = 1.5 (stable below 2) the paper's independent noise gives the relative
+    coordinate the variance (3k_BT/K)/(1 − a/2) = 4 × 3k_BT/K; the averaged noise (𝒩ⁿ + 𝒩ⁿ⁺¹)/2
+    gives 3k_BT/K exactly (docs/stability.md). The fluid barely moves the relative coordinate of two
+    points closer than h, so the slip channel is the whole of it."""
+    grid = Grid(16, 125.0)
+    n_dimers = 50
+    gamma = 6 * np.pi * VISCOSITY * 0.1
+    a = 1.5
+    K = a * gamma / 2.0
+    pairs = jnp.asarray(np.arange(2 * n_dimers).reshape(n_dimers, 2))
+    system = ImmersedSystem(0, 2 * n_dimers, terms=(_springs(pairs, K, grid.L),), mobility=jnp.full(2 * n_dimers, 1 / gamma))
+    rng = np.random.default_rng(3)
+    X0 = np.repeat(rng.uniform(0, grid.L, size=(n_dimers, 3)), 2, axis=0)
+    stepper, key, state = _thermal(grid, system, 2, X0, slip_noise=slip_noise)
+
+    def observe(stepper, s):
+        d = s.X[0::2] - s.X[1::2]
+        return {"extension_sq": jnp.sum(d**2, axis=-1)}
+
+    ext = BlockRunner(stepper, key, observe, 5).records(state, 400, per_block=400).records["extension_sq"][20:]
+    estimates = [mean_stderr(ext[:, j]) for j in range(n_dimers)]
+    mean = np.mean([e.mean for e in estimates])
+    stderr = np.sqrt(np.sum([e.stderr**2 for e in estimates])) / n_dimers
+    expected = overheating * 3 * KT / K
     assert stderr < 0.03 * expected
     assert abs(mean - expected) < 4 * stderr, (mean, expected, stderr)
 

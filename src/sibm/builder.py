@@ -131,6 +131,8 @@ def build(config: RunConfig) -> Simulation:
     fluid = Fluid(grid, cfg.fluid.rho, cfg.fluid.mu, cfg.kT, c, cfg.fluid.thermal)
     X0 = np.concatenate([membrane, solutes])
     options = {}
+    if cfg.time.scheme == "explicit":
+        options = dict(slip_noise=cfg.time.slip_noise)
     if cfg.time.scheme == "mc":
         options = dict(step_size=cfg.mc.step_size, leapfrog_steps=cfg.mc.leapfrog_steps, jitter=cfg.mc.jitter,
                        solute_step_size=cfg.mc.solute_step_size, dilation_step=cfg.mc.dilation_step, X=X0)

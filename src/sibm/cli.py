@@ -129,7 +129,23 @@ def _check(args):
             print(f"stability after a thermal probe of {probe.steps} steps: {_rate_limit(e)}: "
                   f"{'stable' if probe.stable else 'UNSTABLE'} at dt = {e.dt:g} ns (spectral radius {e.spectral_radius:.4f})")
             stable = stable and probe.stable
+            _print_time_step_bias(config, e)
     return EXIT_OK if stable and confined else EXIT_UNSTABLE
+
+
+def _print_time_step_bias(config, estimate):
+    """The stationary overheating of the fastest mode, a = Δt μ_max, if it moves by slip: the
+    independent noise gives its variance the factor 1/(1 − a/2), the averaged one 1 (docs/stability.md)."""
+    a = config.time.dt * estimate.fastest_rate
+    if not 0 < a < 2:
+        return
+    if config.time.slip_noise == "independent":
+        print(f"accuracy: the fastest mode relaxes by a = Δt μ_max = {a:.3g} per step; with the independent slip noise "
+              f"its stationary variance is {1 / (1 - a / 2):.3g} × the Gibbs value where slip moves it; "
+              "time.slip_noise = 'averaged' samples slip modes exactly at any stable Δt (docs/stability.md)")
+    else:
+        print(f"accuracy: a = Δt μ_max = {a:.3g}; the averaged slip noise samples slip modes at their Gibbs variance; "
+              "what the fluid moves keeps the explicit step's first-order bias (docs/stability.md)")
 
 
 IMPLICIT_SADDLE_LIMIT = -0.5
@@ -224,24 +240,25 @@ def _check_vesicle(sim) -> bool:
     print(f"membrane: {n_v} vertices, kappa_b = {m.kappa_b / kT:.3g} k_BT; estimated thermal excess area "
           f"ΔA/A ≈ {excess:.3g}" + ("  WARNING: above 0.1, the membrane crumples (raise membrane.kappa_b, "
                                    "docs/theory.md)" if excess > 0.1 else ""))
-    if cfg.solutes.count and m.sigma > 0:
-        R = float(theory.equilibrium_radius(cfg.solutes.count, kT, m.sigma))
+    # the hard-wall equilibrium: (4.19), or the literal model's radius without the correction (docs/theory.md)
+    model = "(4.19)" if m.scale_entropy_correction else "(4.19) with N_p + N_v − 1, the literal model"
+    R_hard = None if m.sigma == 0 else (theory.equilibrium_radius(cfg.solutes.count, kT, m.sigma) if m.scale_entropy_correction
+                                        else theory.discrete_equilibrium_radius(cfg.solutes.count, n_v, kT, m.sigma))
+    if cfg.solutes.count and R_hard is not None:
         mobility = np.asarray(system.mobility[:n_v])
         P = float(np.mean(mobility) * 4 * np.pi * m.radius**2 / n_v) if m.permeability is None else m.permeability
-        print(f"membrane: permeability {P:.4g} nm ns⁻¹ per amu nm⁻¹ ns⁻², volume relaxation time "
-              f"τ_V = R²/(4σP) ≈ {float(theory.volume_relaxation_time(R, m.sigma, P)):.4g} ns at R = {R:.4g} nm (4.19)")
+        print(f"membrane: permeability {P:.4g} nm ns⁻¹ per amu nm⁻¹ ns⁻², volume relaxation time τ_V = R²/(4σP) ≈ "
+              f"{float(theory.volume_relaxation_time(R_hard, m.sigma, P)):.4g} ns at R = {float(R_hard):.4g} nm {model}")
     if cfg.confinement.kind != "membrane":
         return True
-    # the barrier on the initial mesh and on the mesh scaled to the expected equilibrium: (4.19) (or the
-    # literal model's radius) moved out by the soft wall's offset ≈ 2c (docs/theory.md); a swelling
-    # vesicle's triangles grow, and the barrier through them falls steeply
+    # the barrier on the initial mesh and on the mesh scaled to the expected equilibrium, R_hard moved
+    # out by the soft wall's offset ≈ 2c (docs/theory.md): a swelling vesicle's triangles grow, and the
+    # barrier through them falls steeply
     wall = system.term("interaction").params
     X = np.asarray(sim.X0[:n_v])
     center = X.mean(axis=0)
     R0 = float(np.mean(np.linalg.norm(X - center, axis=1)))
-    R_hard = (theory.equilibrium_radius(cfg.solutes.count, kT, m.sigma) if m.scale_entropy_correction
-              else theory.discrete_equilibrium_radius(cfg.solutes.count, n_v, kT, m.sigma))
-    R_eq = float(theory.offset_wall_radius(R_hard, 2 * cfg.c)) if m.sigma > 0 else R0
+    R_eq = R0 if R_hard is None else float(theory.offset_wall_radius(R_hard, 2 * cfg.c))
     barriers = [weakest_crossing_energy(center + R / R0 * (X - center), system.mesh, float(wall["strength"]), cfg.c,
                                         cfg.grid.L) / kT for R in (R0, R_eq)]
     barrier = min(barriers)
@@ -256,7 +273,7 @@ def _check_vesicle(sim) -> bool:
     held = barrier > needed
     print(f"confinement: the weakest crossing (the centre of the largest triangle) costs {barriers[0]:.3g} k_BT on the "
           f"initial mesh (R = {R0:.4g} nm) and {barriers[1]:.3g} k_BT scaled to the expected equilibrium R ≈ {R_eq:.4g} nm "
-          f"((4.19) with the soft wall's offset 2c); {'enough' if held else 'TOO LOW'}: N_p × attempts × "
+          f"({model} with the soft wall's offset 2c); {'enough' if held else 'TOO LOW'}: N_p × attempts × "
           f"exp(−barrier/k_BT) must stay below 1, with one attempt per {per} ({attempts:.3g} per solute), i.e. barrier > "
           f"{needed:.3g} k_BT (refine the mesh or raise solutes.barrier_kT; thermal roughness opens some triangles further)")
     return held

@@ -6,11 +6,13 @@ One explicit step, from (ûⁿ, Xⁿ):
   2. fⁿ = Λ Fⁿ + k_BT ∇_X·Λ                             (3.27), (3.32)–(3.34)
   3. û^{n+1}, Ω̂ⁿ from the exponential integrator       (3.52)–(3.60)
   4. X^{n+1} = Xⁿ + Γ[Ωⁿ] + Δt Υ⁻¹ Fⁿ + √(2 k_BT Δt Υ⁻¹) 𝒩  (3.61)–(3.62)
+     (𝒩 = 𝒩ⁿ, or (𝒩ⁿ + 𝒩ⁿ⁺¹)/2 with ``slip_noise = "averaged"``: docs/stability.md)
 The energy and the slip mobility Υ⁻¹ come from the :class:`sibm.energy.ImmersedSystem`; this
 module knows nothing of membranes or solutes.
 
 Random numbers: the key of step n is ``fold_in(key, n)``, so a run is reproducible from its seed
-and can be continued from any step bit for bit.
+and can be continued from any step bit for bit. A step also receives the next step's key, from
+which the averaged slip noise draws 𝒩ⁿ⁺¹ (the same draw that step n + 1 then uses as its 𝒩ⁿ).
 """
 
 from dataclasses import dataclass, field
@@ -79,6 +81,9 @@ def force_density(fluid: Fluid, system: ImmersedSystem, X, t):
     return spread_forces(fluid, stencil, F), F, stencil
 
 
+SLIP_NOISES = ("independent", "averaged")  # the slip noise of the explicit step (ExplicitStepper.create)
+
+
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class ExplicitStepper:
@@ -91,11 +96,18 @@ class ExplicitStepper:
     dt: float = _static()
     coefficients: FluidCoefficients = None
     system: ImmersedSystem = None
+    slip_noise: str = _static(default="independent")
 
     @classmethod
-    def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float):
+    def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, slip_noise: str = "independent"):
+        """The step at Δt = ``dt``. ``slip_noise``: 'independent', the paper's fresh 𝒩ⁿ in (3.62)
+        each step; 'averaged', (𝒩ⁿ + 𝒩ⁿ⁺¹)/2 (Leimkuhler and Matthews 2013), whose stationary
+        variance of a harmonic slip mode is exactly k_BT/k for every stable Δt instead of
+        k_BT/k / (1 − a/2) (docs/stability.md)."""
+        if slip_noise not in SLIP_NOISES:
+            raise ValueError(f"slip_noise = {slip_noise!r}: must be one of {SLIP_NOISES}")
         kT = fluid.kT if fluid.thermal else 0.0
-        return cls(fluid, float(dt), fluid_coefficients(fluid.grid, fluid.rho, fluid.mu, kT, dt), system)
+        return cls(fluid, float(dt), fluid_coefficients(fluid.grid, fluid.rho, fluid.mu, kT, dt), system, slip_noise)
 
     def init(self, X, u_hat=None) -> State:
         """The immersed points at ``X`` (M, 3) in a fluid at rest, or with velocity ``u_hat``
@@ -117,22 +129,28 @@ class ExplicitStepper:
         u_next, omega_hat = fluid_step(self.coefficients, u_hat, to_spectral(f, grid), noise)
         return u_next, interpolate(stencil, to_physical(omega_hat, grid), grid)
 
-    def slip_update(self, X, key, F, dt, base=0.0):
-        """``base`` + Δt Υ⁻¹F + √(2k_BTΔt Υ⁻¹) 𝒩 of (3.61)–(3.62) at X over ``dt`` (summed in this
-        order), and the slip operators."""
+    def slip_update(self, X, xi, F, dt, base=0.0):
+        """``base`` + Δt Υ⁻¹F + √(2k_BTΔt Υ⁻¹) ξ of (3.61)–(3.62) at X over ``dt`` (summed in this
+        order; ξ the standard normal draw, unused without thermal fluctuations), and the slip operators."""
         slip, slip_noise = self.system.slip_operators(X)
         moved = base + slip(F, dt)
         if self.fluid.thermal:
-            moved = moved + slip_noise(jax.random.normal(key, X.shape), 2.0 * self.fluid.kT * dt)
+            moved = moved + slip_noise(xi, 2.0 * self.fluid.kT * dt)
         return moved, slip
 
-    def step(self, state: State, key) -> State:
-        """One SIBM step (3.55)–(3.62) with the key of this step."""
+    def step(self, state: State, key, next_key=None) -> State:
+        """One SIBM step (3.55)–(3.62) with the key of this step (and, for the averaged slip noise,
+        the next step's)."""
         stencil = make_stencil(state.X, self.fluid.grid, self.fluid.kernel_width)
         F = self.system.forces(state.X, state.step * self.dt)
         key_fluid, key_points = jax.random.split(key)
         u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F, stencil)
-        X_next, _ = self.slip_update(state.X, key_points, F, self.dt, base=state.X + dX_fluid)
+        xi = jax.random.normal(key_points, state.X.shape)
+        if self.slip_noise == "averaged":
+            if next_key is None:
+                raise ValueError("the averaged slip noise needs the next step's key (sibm.integrator.advance passes it)")
+            xi = 0.5 * (xi + jax.random.normal(jax.random.split(next_key)[1], state.X.shape))
+        X_next, _ = self.slip_update(state.X, xi, F, self.dt, base=state.X + dX_fluid)
         return State(u_next, X_next, state.step + 1)
 
 
@@ -207,8 +225,9 @@ class ImplicitStepper(ExplicitStepper):
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} = {value!r}: must be a positive integer")
         explicit = ExplicitStepper.create(fluid, system, dt)
-        return cls(fluid, explicit.dt, explicit.coefficients, system, float(tolerance), int(max_iterations),
-                   int(slip_substeps), bool(divergence_correction))
+        return cls(fluid, explicit.dt, explicit.coefficients, system, tolerance=float(tolerance),
+                   max_iterations=int(max_iterations), slip_substeps=int(slip_substeps),
+                   divergence_correction=bool(divergence_correction))
 
     def init(self, X, u_hat=None) -> State:
         zero, zero_int = jnp.zeros((), jnp.float64), jnp.zeros((), jnp.int64)  # not weakly typed: as step returns
@@ -251,8 +270,8 @@ class ImplicitStepper(ExplicitStepper):
         drift = self.fluid.kT / eps * (plus - minus)
         return drift, info_plus.iterations + info_minus.iterations, jnp.maximum(info_plus.residual, info_minus.residual)
 
-    def step(self, state: State, key) -> State:
-        """One split θ = ½ step with the key of this step."""
+    def step(self, state: State, key, next_key=None) -> State:
+        """One split θ = ½ step with the key of this step (``next_key`` unused)."""
         grid, t, n_sub = self.fluid.grid, state.step * self.dt, self.slip_substeps  # t for every substep
         delta = self.dt / n_sub
         stencil = make_stencil(state.X, grid, self.fluid.kernel_width)
@@ -266,7 +285,7 @@ class ImplicitStepper(ExplicitStepper):
             X, iterations, worst = carry
             F, minus_hessian = self.linearized_forces(X, t)
             key_j = jax.random.fold_in(key_points, j)
-            b, slip = self.slip_update(X, key_j, F, delta)
+            b, slip = self.slip_update(X, jax.random.normal(key_j, X.shape), F, delta)
             dX, info = self._solve(lambda w: slip(w, delta), minus_hessian, b)
             iterations, worst = iterations + info.iterations, jnp.maximum(worst, info.residual)
             if self.divergence_correction and self.fluid.thermal:
@@ -302,10 +321,10 @@ def make_stepper(fluid: Fluid, system: ImmersedSystem, dt: float, scheme: str = 
 
 
 def advance(stepper, state: State, key, n_steps: int) -> State:
-    """``n_steps`` steps, each with ``fold_in(key, step)``."""
+    """``n_steps`` steps, each with ``fold_in(key, step)`` (and the next step's key)."""
 
     def body(_, s):
-        return stepper.step(s, jax.random.fold_in(key, s.step))
+        return stepper.step(s, jax.random.fold_in(key, s.step), jax.random.fold_in(key, s.step + 1))
 
     return jax.lax.fori_loop(0, n_steps, body, state)
 

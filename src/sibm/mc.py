@@ -350,7 +350,8 @@ class MonteCarloStepper:
                 X, jax.random.fold_in(key, 1))
         return State(state.u_hat, X, state.step + 1), Acceptance(accepted, dilated)
 
-    def step(self, state: State, key) -> State:
+    def step(self, state: State, key, next_key=None) -> State:
+        """One move with the key of this step (``next_key`` unused)."""
         return self.move(state, key)[0]
 
 

@@ -1,0 +1,64 @@
+"""The SIBM's stationary law is the Gibbs law of its energy: a small vesicle with solutes, run by the
+explicit step, against the Monte Carlo reference of the same config (docs/theory.md, "SIBM against
+Monte Carlo")."""
+
+import pytest
+
+from sibm.cli import main
+from sibm.config import to_toml, parse_config
+from sibm.io import equilibrated_series, read_trajectory
+from sibm.statistics import compare
+
+# 42 vertices, 12 solutes, R ≈ 27 nm; σ = 3.5 × Table 2 so that the volume relaxes in ~50 ns,
+# κ_b = 5 k_BT, κ_s = 0.01 × Table 2; isotropic slip, whose stiffest mode relaxes at ≈ 24 /ns
+# (sibm check), so Δt = 0.05 ns is a = 1.2 of the stability limit 2
+SMALL = {"grid": {"N": 12, "L": 93.75},
+         "time": {"dt": 0.05, "steps": 20000, "slip_noise": "averaged"},
+         "membrane": {"enabled": True, "subdivisions": 1, "radius": 28.0, "sigma": 10680.0, "kappa_b": 1.3e7,
+                      "kappa_s": 2.5871e6, "permeability": 3e-4, "slip": "isotropic"},
+         "solutes": {"count": 12}, "confinement": {"kind": "membrane"},
+         "output": {"every": 10, "snapshot_every": 20000, "checkpoint_every": 20000, "equilibration": 200.0},
+         "mc": {"solute_step_size": 0.3, "leapfrog_steps": 20}}
+
+
+def _run(tmp_path, name, data, **changes):
+    """The run's equilibrated series (`sibm run` of ``data`` with ``changes`` = {section: {key: value}})."""
+    data = {section: dict(values) for section, values in data.items()}
+    for section, values in changes.items():
+        data.setdefault(section, {}).update(values)
+    config = tmp_path / f"{name}.toml"
+    config.write_text(to_toml(parse_config(data)))
+    assert main(["run", str(config), "--out", str(tmp_path / name), "--quiet"]) == 0
+    return equilibrated_series(read_trajectory(tmp_path / name)[0], data["output"]["equilibration"])
+
+
+def _monte_carlo(tmp_path, data, moves):
+    return _run(tmp_path, "mc", data, time={"scheme": "mc", "dt": 1.0, "steps": moves, "slip_noise": "independent"},
+                output={"every": 5, "snapshot_every": moves, "checkpoint_every": moves, "equilibration": moves / 5})
+
+
+def _assert_same_equilibrium(dynamic, reference):
+    for name in ("radius", "energy_tension"):  # R_V and σA
+        c = compare(dynamic[name], reference[name])
+        assert abs(c.z) < 3 and c.ks.p_value > 0.01, (name, c)
+
+
+def test_small_vesicle_samples_the_monte_carlo_equilibrium(tmp_path):
+    """With the scale-entropy correction and the averaged slip noise at Δt = 0.05 ns (1000 ns, ~20
+    τ_V): R_V and σA agree with 5000 Monte Carlo moves within 3 combined SEs (measured 27.61 ±
+    0.43 against 27.30 ± 0.09 nm). With the paper's independent noise the same step overheats the
+    stiff modes and the vesicle swells, R_V = 31.1 ± 0.4 against 27.2 nm (docs/theory.md), which this
+    test would see (SE ≈ 0.4 nm)."""
+    _assert_same_equilibrium(_run(tmp_path, "sibm", SMALL), _monte_carlo(tmp_path, SMALL, 5000))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("correction, sigma", [(True, 10680.0), (False, 47170.0)], ids=["corrected", "literal"])
+def test_small_vesicle_samples_the_monte_carlo_equilibrium_long(tmp_path, correction, sigma):
+    """Both models, 4× longer: the literal model (no scale-entropy term, σ raised by (N_p + N_v − 1)/N_p
+    so that the radius stays ≈ 27 nm) and the corrected one; 4000 ns against 20 000 moves."""
+    data = {section: dict(values) for section, values in SMALL.items()}
+    data["membrane"].update(scale_entropy_correction=correction, sigma=sigma)
+    data["time"]["steps"] = 80000
+    data["output"].update(snapshot_every=80000, checkpoint_every=80000)
+    _assert_same_equilibrium(_run(tmp_path, "sibm", data), _monte_carlo(tmp_path, data, 20000))
