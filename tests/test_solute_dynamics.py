@@ -38,32 +38,37 @@ def _well(center, R, strength, c):
     return Term("interaction", terms.well, {"center": jnp.asarray(center), "radius": R, "strength": strength, "c": c})
 
 
-def test_dimer_extension_has_boltzmann_variance():
-    """⟨|X_k − X_j|²⟩ = 3k_BT/K for zero-rest-length springs (3.12). The explicit update of the
-    relative coordinate (rate a = 2KΔt/γ per step through slip) has stationary variance
-    (3k_BT/K)/(1 − a/2) (weak first order); a = 0.02 here, so the expected value includes that 1%."""
+def _dimer_extension(a, stokes_radius, seed, record_every, n_records, drop=0, **options):
+    """(mean ± SE of ⟨|X_k − X_j|²⟩ over 50 dimers, 3k_BT/K) for springs with a = 2KΔt/γ at Δt = 1 ns."""
     grid = Grid(16, 125.0)
     n_dimers = 50
-    gamma = 6 * np.pi * VISCOSITY * 1.0
-    a = 0.02
+    gamma = 6 * np.pi * VISCOSITY * stokes_radius
     K = a * gamma / 2.0
     pairs = jnp.asarray(np.arange(2 * n_dimers).reshape(n_dimers, 2))
     system = ImmersedSystem(0, 2 * n_dimers, terms=(_springs(pairs, K, grid.L),), mobility=jnp.full(2 * n_dimers, 1 / gamma))
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     centers = rng.uniform(0, grid.L, size=(n_dimers, 3))
     X0 = np.repeat(centers, 2, axis=0) + rng.normal(scale=np.sqrt(KT / (2 * K)), size=(2 * n_dimers, 3))
-    stepper, key, state = _thermal(grid, system, 1, X0)
+    stepper, key, state = _thermal(grid, system, seed + 1, X0, **options)
 
     def observe(stepper, s):
         d = s.X[0::2] - s.X[1::2]
         return {"extension_sq": jnp.sum(d**2, axis=-1)}
 
-    series = BlockRunner(stepper, key, observe, 10).records(state, 600, per_block=300).records
-    ext = series["extension_sq"]  # (records, dimers), records 10 steps apart: nearly independent
+    series = BlockRunner(stepper, key, observe, record_every).records(state, n_records, per_block=n_records // 2).records
+    ext = series["extension_sq"][drop:]  # (records, dimers)
     estimates = [mean_stderr(ext[:, j]) for j in range(n_dimers)]
-    mean = np.mean([e.mean for e in estimates])
     stderr = np.sqrt(np.sum([e.stderr**2 for e in estimates])) / n_dimers
-    expected = 3 * KT / K / (1 - a / 2)
+    return np.mean([e.mean for e in estimates]), stderr, 3 * KT / K
+
+
+def test_dimer_extension_has_boltzmann_variance():
+    """⟨|X_k − X_j|²⟩ = 3k_BT/K for zero-rest-length springs (3.12). The explicit update of the
+    relative coordinate (rate a = 2KΔt/γ per step through slip) has stationary variance
+    (3k_BT/K)/(1 − a/2) (weak first order); a = 0.02 here, so the expected value includes that 1%."""
+    a = 0.02
+    mean, stderr, exact = _dimer_extension(a, 1.0, 0, 10, 600)  # records 10 steps apart: nearly independent
+    expected = exact / (1 - a / 2)
     assert stderr < 0.03 * expected
     assert abs(mean - expected) < 4 * stderr, (mean, expected, stderr)
 
@@ -74,26 +79,8 @@ def test_averaged_slip_noise_samples_a_stiff_spring_exactly(slip_noise, overheat
     coordinate the variance (3k_BT/K)/(1 − a/2) = 4 × 3k_BT/K; the averaged noise (𝒩ⁿ + 𝒩ⁿ⁺¹)/2
     gives 3k_BT/K exactly (docs/stability.md). The fluid barely moves the relative coordinate of two
     points closer than h, so the slip channel is the whole of it."""
-    grid = Grid(16, 125.0)
-    n_dimers = 50
-    gamma = 6 * np.pi * VISCOSITY * 0.1
-    a = 1.5
-    K = a * gamma / 2.0
-    pairs = jnp.asarray(np.arange(2 * n_dimers).reshape(n_dimers, 2))
-    system = ImmersedSystem(0, 2 * n_dimers, terms=(_springs(pairs, K, grid.L),), mobility=jnp.full(2 * n_dimers, 1 / gamma))
-    rng = np.random.default_rng(3)
-    X0 = np.repeat(rng.uniform(0, grid.L, size=(n_dimers, 3)), 2, axis=0)
-    stepper, key, state = _thermal(grid, system, 2, X0, slip_noise=slip_noise)
-
-    def observe(stepper, s):
-        d = s.X[0::2] - s.X[1::2]
-        return {"extension_sq": jnp.sum(d**2, axis=-1)}
-
-    ext = BlockRunner(stepper, key, observe, 5).records(state, 400, per_block=400).records["extension_sq"][20:]
-    estimates = [mean_stderr(ext[:, j]) for j in range(n_dimers)]
-    mean = np.mean([e.mean for e in estimates])
-    stderr = np.sqrt(np.sum([e.stderr**2 for e in estimates])) / n_dimers
-    expected = overheating * 3 * KT / K
+    mean, stderr, exact = _dimer_extension(1.5, 0.1, 3, 5, 400, drop=20, slip_noise=slip_noise)
+    expected = overheating * exact
     assert stderr < 0.03 * expected
     assert abs(mean - expected) < 4 * stderr, (mean, expected, stderr)
 
