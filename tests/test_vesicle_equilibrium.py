@@ -33,7 +33,7 @@ def _run(tmp_path, name, data, **changes):
 
 
 def _monte_carlo(tmp_path, data, moves):
-    return _run(tmp_path, "mc", data, time={"scheme": "mc", "dt": 1.0, "steps": moves, "slip_noise": "independent"},
+    return _run(tmp_path, "mc", data, time={"scheme": "mc", "dt": 1.0, "steps": moves},
                 output={"every": 5, "snapshot_every": moves, "checkpoint_every": moves, "equilibration": moves / 5})
 
 

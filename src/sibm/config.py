@@ -56,7 +56,8 @@ class TimeConfig(_Section):
     slip_noise: Literal["independent", "averaged"] = Field(
         "independent", description="the Lagrangian noise 𝒩 of (3.62) in the explicit step: 'independent', a fresh draw "
         "each step (the paper); 'averaged', (𝒩ⁿ + 𝒩ⁿ⁺¹)/2 of consecutive draws (Leimkuhler–Matthews), which samples a "
-        "harmonic slip mode exactly at any stable Δt instead of overheating stiff modes by 1/(1 − a/2) (docs/stability.md)")
+        "harmonic slip mode exactly at any stable Δt instead of overheating stiff modes by 1/(1 − a/2) (docs/stability.md); "
+        "not for 'implicit'; 'mc' has no dynamics and does not use it")
 
 
 class FluidConfig(_Section):
@@ -209,9 +210,9 @@ class RunConfig(_Section):
         for key, is_set in (("spring_k", sol.spring_k > 0), ("cut_time", sol.cut_time is not None)):
             if is_set and not sol.dimers:
                 raise ValueError(f"solutes.{key} = {getattr(sol, key):g}: needs solutes.dimers = true")
-        if self.time.slip_noise != "independent" and self.time.scheme != "explicit":
-            raise ValueError(f"time.slip_noise = {self.time.slip_noise!r}: only for time.scheme = 'explicit' "
-                             f"(not {self.time.scheme!r})")
+        if self.time.slip_noise != "independent" and self.time.scheme == "implicit":
+            raise ValueError(f"time.slip_noise = {self.time.slip_noise!r}: the implicit step has no averaged slip noise; "
+                             "use it with time.scheme = 'explicit'")
         if self.time.scheme == "mc":
             if not self.fluid.thermal:
                 raise ValueError("time.scheme = 'mc': samples the thermal equilibrium, needs fluid.thermal = true")
