@@ -75,6 +75,8 @@ def main(argv=None):
                         help="implicit: add k_BT δt ∇·M_eff to each slip substep (docs/implicit.md)")
     args = parser.parse_args(argv)
     start = time.perf_counter()
+    if args.scheme != "explicit" and args.slip_noise != "independent":
+        parser.error("--slip-noise averaged is for --scheme explicit")
     options = {"slip_noise": args.slip_noise} if args.scheme == "explicit" else {}
     if args.scheme == "implicit":
         options = dict(divergence_correction=args.divergence_correction)

@@ -128,3 +128,23 @@ def test_bad_slip_model_is_rejected():
         ImmersedSystem(0, 1, slip="tangential", mobility=jnp.ones(1))
     with pytest.raises(ValueError, match="needs a membrane"):
         ImmersedSystem(0, 1, slip="normal", mobility=jnp.ones(1))
+
+
+def test_averaged_slip_noise_uses_this_and_the_next_steps_draws():
+    """One step from the same state: the averaged and the independent slip noise differ by exactly
+    √(2k_BTΔt m)(𝒩¹ − 𝒩⁰)/2, with 𝒩ⁿ the points' draw of step n's key fold_in(key, n) (the draw
+    step n itself uses), and by (𝒩² − 𝒩¹)/2 from a state at step 1."""
+    from sibm.integrator import State, advance
+
+    n, mobility = 5, 0.01
+    X0 = jnp.asarray(np.random.default_rng(0).uniform(0, GRID.L, size=(n, 3)))
+    fluid = Fluid(GRID, RHO, MU, KT, GRID.h)
+    key = jax.random.key(7)
+    draw = lambda step: jax.random.normal(jax.random.split(jax.random.fold_in(key, step))[1], X0.shape)  # noqa: E731
+    scale = np.sqrt(2 * KT * DT * mobility)
+    for start in (0, 1):
+        state = State(jnp.zeros((3,) + GRID.spectral_shape, dtype=jnp.complex128), X0, jnp.asarray(start, jnp.int64))
+        moved = {noise: advance(make_stepper(fluid, _free(n, mobility), DT, slip_noise=noise), state, key, 1).X
+                 for noise in ("independent", "averaged")}
+        expected = scale * (draw(start + 1) - draw(start)) / 2
+        assert np.max(np.abs(np.asarray(moved["averaged"] - moved["independent"] - expected))) < 1e-12

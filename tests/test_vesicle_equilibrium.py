@@ -62,3 +62,21 @@ def test_small_vesicle_samples_the_monte_carlo_equilibrium_long(tmp_path, correc
     data["time"]["steps"] = 80000
     data["output"].update(snapshot_every=80000, checkpoint_every=80000)
     _assert_same_equilibrium(_run(tmp_path, "sibm", data), _monte_carlo(tmp_path, data, 20000))
+
+
+@pytest.mark.slow
+def test_larger_vesicle_samples_the_monte_carlo_equilibrium_at_a_short_step(tmp_path):
+    """docs/validation/vesicle162_soft.toml: 162 vertices, 96 solutes, normal slip, the paper's
+    independent noise at Δt = 0.0125 ns (a ≈ 0.25), 3000 ns with the first 1000 dropped, against
+    20 000 Monte Carlo moves: R_V 42.34 ± 0.09 against 42.58 ± 0.03 nm (z = −2.5), σA z = −2.6
+    (docs/stability.md; at Δt = 0.025 ns R_V is 7.8 SE high). About 1.5 hours on two cores."""
+    import tomllib
+    from pathlib import Path
+
+    data = tomllib.loads((Path(__file__).resolve().parents[1] / "docs" / "validation" / "vesicle162_soft.toml").read_text())
+    dynamic = _run(tmp_path, "sibm", data, time={"dt": 0.0125, "steps": 240000},
+                   output={"every": 80, "snapshot_every": 60000, "checkpoint_every": 20000, "equilibration": 1000.0})
+    data["mc"] = {"solute_step_size": 0.3, "leapfrog_steps": 40, "step_size": 0.04}
+    reference = _run(tmp_path, "mc", data, time={"scheme": "mc", "dt": 1.0, "steps": 20000},
+                     output={"every": 5, "snapshot_every": 5000, "checkpoint_every": 2000, "equilibration": 2000.0})
+    _assert_same_equilibrium(dynamic, reference)

@@ -143,8 +143,8 @@ def system_times(sim, repeat: int, steps: int = 20) -> dict:
         "fluid fused (noise, FFTs, update)": timed(jax.jit(lambda u, f, k: fluid_step(
             stepper.coefficients, u, to_spectral(f, grid), draw_noise(stepper.coefficients, k, grid))[1]), state.u_hat,
             field, key, repeat=repeat),
-        "slip update": timed(jax.jit(lambda x, k, f: stepper.slip_update(x, k, f, stepper.dt)[0]), X, key, F,
-                             repeat=repeat),
+        "slip update": timed(jax.jit(lambda x, k, f: stepper.slip_update(x, jax.random.normal(k, x.shape), f,
+                                                                      stepper.dt)[0]), X, key, F, repeat=repeat),
     }
 
 

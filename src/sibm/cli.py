@@ -140,11 +140,12 @@ def _print_time_step_bias(config, estimate):
     if not 0 < a < 2:
         return
     if config.time.slip_noise == "independent":
-        print(f"accuracy: the fastest mode relaxes by a = Δt μ_max = {a:.3g} per step; with the independent slip noise "
+        print(f"accuracy: the fastest mode relaxes by a = Δt μ_max ≈ {a:.3g} per step (μ_max of the estimate above); with "
+              "the independent slip noise "
               f"its stationary variance is {1 / (1 - a / 2):.3g} × the Gibbs value where slip moves it; "
               "time.slip_noise = 'averaged' samples slip modes exactly at any stable Δt (docs/stability.md)")
     else:
-        print(f"accuracy: a = Δt μ_max = {a:.3g}; the averaged slip noise samples slip modes at their Gibbs variance; "
+        print(f"accuracy: a = Δt μ_max ≈ {a:.3g}; the averaged slip noise samples slip modes at their Gibbs variance; "
               "what the fluid moves keeps the explicit step's first-order bias (docs/stability.md)")
 
 
@@ -258,9 +259,9 @@ def _check_vesicle(sim) -> bool:
     X = np.asarray(sim.X0[:n_v])
     center = X.mean(axis=0)
     R0 = float(np.mean(np.linalg.norm(X - center, axis=1)))
-    R_eq = R0 if R_hard is None else float(theory.offset_wall_radius(R_hard, 2 * cfg.c))
+    R_eq = None if R_hard is None else float(theory.offset_wall_radius(R_hard, 2 * cfg.c))
     barriers = [weakest_crossing_energy(center + R / R0 * (X - center), system.mesh, float(wall["strength"]), cfg.c,
-                                        cfg.grid.L) / kT for R in (R0, R_eq)]
+                                        cfg.grid.L) / kT for R in ((R0,) if R_hard is None else (R0, R_eq))]
     barrier = min(barriers)
     # crossing attempts per solute: one per Monte Carlo move; in a dynamic run one per time c²/D a solute
     # takes to diffuse across the wall's range (D = k_BT/(6πμa), the solute's Stokes–Einstein diffusivity)
@@ -271,9 +272,11 @@ def _check_vesicle(sim) -> bool:
         attempts, per = max(1.0, cfg.time.steps * cfg.time.dt / crossing_time), f"c²/D = {crossing_time:.3g} ns"
     needed = float(np.log(cfg.solutes.count * attempts))
     held = barrier > needed
+    scaled = ("(no tension: no equilibrium radius to scale to)" if R_hard is None else
+              f"and {barriers[1]:.3g} k_BT scaled to the expected equilibrium R ≈ {R_eq:.4g} nm ({model} with the soft "
+              "wall's offset 2c)")
     print(f"confinement: the weakest crossing (the centre of the largest triangle) costs {barriers[0]:.3g} k_BT on the "
-          f"initial mesh (R = {R0:.4g} nm) and {barriers[1]:.3g} k_BT scaled to the expected equilibrium R ≈ {R_eq:.4g} nm "
-          f"({model} with the soft wall's offset 2c); {'enough' if held else 'TOO LOW'}: N_p × attempts × "
+          f"initial mesh (R = {R0:.4g} nm) {scaled}; {'enough' if held else 'TOO LOW'}: N_p × attempts × "
           f"exp(−barrier/k_BT) must stay below 1, with one attempt per {per} ({attempts:.3g} per solute), i.e. barrier > "
           f"{needed:.3g} k_BT (refine the mesh or raise solutes.barrier_kT; thermal roughness opens some triangles further)")
     return held
@@ -410,7 +413,7 @@ def _compare(args):
         c = compare(a, b)
         rows[name] = {"run": {"mean": c.a.mean, "stderr": c.a.stderr, "n": c.a.n, "tau_int": c.a.tau_int},
                       "reference": {"mean": c.b.mean, "stderr": c.b.stderr, "n": c.b.n, "tau_int": c.b.tau_int},
-                      "z": c.z, "ks_statistic": c.ks.statistic, "ks_p_value": c.ks.p_value,
+                      "z": c.z if np.isfinite(c.z) else None, "ks_statistic": c.ks.statistic, "ks_p_value": c.ks.p_value,
                       "agree": bool(abs(c.z) <= args.max_z and c.ks.p_value >= args.min_p)}
     if args.series and skipped:
         raise ConfigError("; ".join(f"--series {name}: cannot be compared ({why})" for name, why in skipped.items()))
@@ -418,6 +421,7 @@ def _compare(args):
         raise ConfigError(f"nothing to compare after the equilibration ({run_after:g} and {ref_after:g}): "
                           "set --after / --reference-after")
     agree = all(row["agree"] for row in rows.values())
+    c_z = lambda row: np.inf if row["z"] is None else row["z"]  # noqa: E731  (both SEs zero, the means differ)
     if args.json:
         print(json.dumps({"run": args.run, "reference": args.reference, "after": run_after, "reference_after": ref_after,
                           "max_z": args.max_z, "min_p": args.min_p, "series": rows, "not_compared": skipped,
@@ -429,7 +433,7 @@ def _compare(args):
         for name, row in rows.items():
             r, f = row["run"], row["reference"]
             print(f"{name:<22} {r['mean']:>14.6g} ± {r['stderr']:<9.3g} {f['mean']:>14.6g} ± {f['stderr']:<9.3g} "
-                  f"{row['z']:>7.2f} {row['ks_statistic']:>6.3f} {row['ks_p_value']:>8.2g}  {'' if row['agree'] else 'DIFFERS'}")
+                  f"{c_z(row):>7.2f} {row['ks_statistic']:>6.3f} {row['ks_p_value']:>8.2g}  {'' if row['agree'] else 'DIFFERS'}")
         for name, why in skipped.items():
             print(f"{name:<22} not compared: {why}")
         print(f"agree: every |z| ≤ {args.max_z:g} and p ≥ {args.min_p:g}" if agree

@@ -146,7 +146,7 @@ class ExplicitStepper:
         key_fluid, key_points = jax.random.split(key)
         u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F, stencil)
         xi = jax.random.normal(key_points, state.X.shape)
-        if self.slip_noise == "averaged":
+        if self.slip_noise == "averaged" and self.fluid.thermal:
             if next_key is None:
                 raise ValueError("the averaged slip noise needs the next step's key (sibm.integrator.advance passes it)")
             xi = 0.5 * (xi + jax.random.normal(jax.random.split(next_key)[1], state.X.shape))

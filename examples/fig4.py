@@ -1,0 +1,71 @@
+"""Fig. 4: the vesicle's equilibrium radius against the number of solutes N_p, from run folders
+(Monte Carlo references or SIBM runs of the Table 1 configs), against (4.19), against (4.19) moved
+out by a wall of effective thickness d (R(R − d) = R₀², docs/theory.md), and the paper's points
+(Table 1); and a Markdown table of the same.
+
+Run: ``python examples/fig4.py runs/table1_np50_mc runs/table1_np100_mc ... --wall-offset 15.0
+--out fig4.png`` (seconds). Each run's mean radius (enclosed volume) and its SE are taken after
+the run's ``output.equilibration``.
+"""
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from sibm import io, theory
+from sibm.config import load_config
+from sibm.statistics import mean_stderr
+
+PAPER_TABLE_1 = {50: 70.7333, 100: 99.1332, 200: 137.8191, 300: 169.8998}  # N_p: R_simulation (nm)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", help="run folders of vesicles with solutes")
+    parser.add_argument("--wall-offset", type=float, default=15.0, help="d, nm (measured 15.0 = 1.93c at c = 7.8 nm)")
+    parser.add_argument("--out", default="fig4.png")
+    args = parser.parse_args()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    points, sigma, kT, schemes = [], None, None, set()
+    for folder in map(Path, args.runs):
+        config = load_config(folder / io.CONFIG)
+        if not config.membrane.enabled or config.solutes.count == 0:
+            raise SystemExit(f"{folder}: not a vesicle with solutes")
+        if sigma is not None and (config.membrane.sigma, config.kT) != (sigma, kT):
+            raise SystemExit(f"{folder}: σ or T differs from the other runs; one curve needs one σ and T")
+        sigma, kT = config.membrane.sigma, config.kT
+        schemes.add(config.time.scheme)
+        radius = io.equilibrated_series(io.read_trajectory(folder)[0], config.output.equilibration)["radius"]
+        points.append((config.solutes.count, mean_stderr(radius)))
+    points.sort(key=lambda p: p[0])
+    d = args.wall_offset
+    print("| N_p | R (nm) | (4.19) | wall offset d | (R − offset)/SE | paper |")
+    print("|---|---|---|---|---|---|")
+    for n, est in points:
+        hard = float(theory.equilibrium_radius(n, kT, sigma))
+        soft = float(theory.offset_wall_radius(hard, d))
+        print(f"| {n} | {est.mean:.2f} ± {est.stderr:.2f} | {hard:.2f} | {soft:.2f} | {(est.mean - soft) / est.stderr:+.1f} | "
+              f"{PAPER_TABLE_1.get(n, float('nan')):.2f} |")
+    n = np.linspace(1, 1.1 * max(max(p[0] for p in points), 300), 200)
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    ax.plot(n, theory.equilibrium_radius(n, kT, sigma), "k-", lw=1, label="(4.19)")
+    ax.plot(n, theory.offset_wall_radius(theory.equilibrium_radius(n, kT, sigma), d), "C0--", lw=1,
+            label=f"(4.19), wall offset d = {d:g} nm")
+    name = " / ".join("Monte Carlo" if s == "mc" else "SIBM" for s in sorted(schemes))
+    ax.errorbar([p[0] for p in points], [p[1].mean for p in points], yerr=[p[1].stderr for p in points], fmt="o",
+                capsize=3, color="C3", label=f"{name} (mean ± SE)")
+    ax.plot(list(PAPER_TABLE_1), list(PAPER_TABLE_1.values()), "s", mfc="none", color="C2", label="paper, Table 1")
+    ax.set(xlabel="N_p", ylabel="R (nm), from the enclosed volume", title="Fig. 4: equilibrium radius against N_p")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(args.out, dpi=110)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
