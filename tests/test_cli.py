@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from sibm.cli import main
+from sibm.cli import EXIT_BAD_INPUT, main
 from sibm.config import ConfigError, load_config, parse_config
 from sibm.io import load_checkpoint, read_modal_temperature, read_trajectory
 
@@ -215,6 +215,12 @@ def test_vesicle_and_well_runs_record_their_series_and_plot(tmp_path, extra, exp
     if "volume" in expected:
         assert abs(series["radius"][0] / 30.0 - 1) < 0.02
     assert main(["plot", str(out)]) == 0 and (out / "plot.png").exists()
+    assert (out / "snapshots.png").exists() == ("volume" in expected)
+    if "volume" in expected:  # drawn against a reference run (itself here); a folder without a trajectory is refused
+        assert main(["plot", str(out), "--reference", str(out)]) == 0
+        assert main(["plot", str(out), "--reference", str(tmp_path)]) == EXIT_BAD_INPUT
+    else:
+        assert main(["plot", str(out), "--reference", str(out)]) == EXIT_BAD_INPUT  # not a vesicle run
     assert main(["check", str(TINY), "--probe-steps", "5", *sets]) == 0  # stable, and a free solute sets no limit
     text = (out / "trajectory.xdmf").read_text()
     assert text.count("<Time Value=") == len(snapshots["time"]) and ("Triangle" in text) == (faces is not None)

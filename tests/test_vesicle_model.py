@@ -38,6 +38,24 @@ def test_permeability_gives_drag_proportional_to_vertex_area():
     assert "gamma = 5000000.0" in to_toml(parse_config(VESICLE))  # the default γ, written out
 
 
+@pytest.mark.parametrize("drag", [{"permeability": 2e-5}, {"gamma": 1e6}])
+def test_effective_permeability_is_the_slip_per_pressure_of_the_scaled_vesicle(drag):
+    """The mesh scaled from R₀ = 30 to R = 39 nm under a pressure p: vertex k slips at p A_k γ_k⁻¹ and
+    sweeps A_k times that, so the volume flux per area and pressure is Σ A_k² γ_k⁻¹ / Σ A_k: P (R/R₀)²
+    with γ_k fixed on the initial mesh, exactly; with a uniform γ, 4πR²/(N_v γ) up to the icosphere's
+    polyhedral area and the spread of its vertex areas (measured here: under 2 %)."""
+    sim = build(parse_config(_with(**drag)))
+    n_v, mesh = sim.system.n_membrane, sim.system.mesh
+    areas = np.asarray(vertex_areas(1.3 * sim.X0[:n_v], mesh))
+    flux = np.sum(areas**2 * np.asarray(sim.system.mobility[:n_v])) / areas.sum()
+    expected = sim.config.membrane.effective_permeability(n_v, 39.0)
+    if "permeability" in drag:
+        assert flux == pytest.approx(expected, rel=1e-12) and expected == pytest.approx(2e-5 * 1.3**2, rel=1e-12)
+    else:
+        mesh_factor = (np.sum(areas**2) / areas.sum()) / (4 * np.pi * 39.0**2 / n_v)
+        assert flux == pytest.approx(expected * mesh_factor, rel=1e-12) and abs(mesh_factor - 1) < 0.02
+
+
 def test_gamma_and_permeability_together_are_refused():
     with pytest.raises(ConfigError, match="membrane.gamma = 1e\\+06 and membrane.permeability = 1e-05: give one"):
         parse_config(_with(gamma=1e6, permeability=1e-5))
@@ -120,3 +138,56 @@ def test_check_judges_the_barrier_at_the_swollen_equilibrium_too(capsys):
     data["membrane"]["subdivisions"] = 2  # 162 vertices: 27 and 17 k_BT, enough
     assert _check_vesicle(build(parse_config(data)))
     assert "enough" in capsys.readouterr().out
+
+
+def _slowest_linear_decay_time(R, sigma, P, D, d, cells):
+    """The linearized radial problem of `theory.osmotic_relaxation_time` by finite volumes: the
+    solute density's perturbation in `cells` shells of the ball ρ = R − d, the wall's δ, the wall
+    value extrapolated linearly; 1/(smallest nonzero decay rate) of the (cells + 1)² system."""
+    rho = R - d
+    kT_n = 2 * sigma * R / rho**2  # k_BT n_eq at the balance
+    faces = np.linspace(0, rho, cells + 1)
+    centers, shells = 0.5 * (faces[1:] + faces[:-1]), (faces[1:] ** 3 - faces[:-1] ** 3) / 3
+    A = np.zeros((cells + 1, cells + 1))
+    for i in range(cells - 1):  # diffusive flux r² D ∂m/∂r through the inner faces
+        g = faces[i + 1] ** 2 * D / (centers[i + 1] - centers[i])
+        A[i, i] -= g / shells[i]
+        A[i, i + 1] += g / shells[i]
+        A[i + 1, i + 1] -= g / shells[i + 1]
+        A[i + 1, i] += g / shells[i + 1]
+    wall = np.zeros(cells + 1)
+    e = (rho - centers[-1]) / (centers[-1] - centers[-2])
+    wall[cells - 1], wall[cells - 2] = 1 + e, -e
+    slip = P / R**2 * rho**2 * wall  # δ̇ = (P/R²)(k_BT ρ² m(ρ) + (4σR/ρ − 2σ) δ), with m in units of k_BT
+    slip[cells] += P / R**2 * (4 * sigma * R / rho - 2 * sigma)
+    A[cells] = slip
+    A[cells - 1] -= rho**2 * kT_n * slip / shells[-1]  # the edge's flux D ∂m/∂r = −n_eq δ̇
+    rates = -np.linalg.eigvals(A).real
+    return 1 / np.min(rates[rates > 1e-9 * rates.max()])
+
+
+@pytest.mark.parametrize("offset", [0.0, 15.0])
+def test_osmotic_relaxation_time_is_the_slowest_mode_of_the_radial_problem(offset):
+    """Against a finite-volume solution of the same linear problem (400 shells: agrees to 1e-5),
+    and its limits: fast diffusion gives R²/(2σP(1 + R/ρ)) (τ_V at d = 0); a free wall at d = 0 the
+    diffusive R²/(x*² D), tan x* = x*/(1 − x*²)."""
+    R, sigma, P, D = 42.94, 8 * SURFACE_TENSION, 1.4e-4, 0.321  # the reduced N_p = 96 vesicle
+    tau = theory.osmotic_relaxation_time(R, sigma, P, D, offset)
+    assert tau == pytest.approx(_slowest_linear_decay_time(R, sigma, P, D, offset, 400), rel=1e-4)
+    assert tau > 3 * theory.volume_relaxation_time(R, sigma, P)  # diffusion-limited here
+    rho = R - offset
+    assert theory.osmotic_relaxation_time(R, sigma, P, 1e12, offset) == pytest.approx(
+        R**2 / (2 * sigma * P * (1 + R / rho)), rel=1e-6)
+    from scipy.optimize import brentq
+
+    x = brentq(lambda x: np.tan(x) - x / (1 - x**2), 2.0, 3.0, xtol=1e-15)
+    assert x == pytest.approx(2.7437, abs=1e-4)
+    assert theory.osmotic_relaxation_time(R, sigma, 1e12, D) == pytest.approx(R**2 / (x**2 * D), rel=1e-6)
+
+
+def test_stokes_diffusivity_is_k_BT_times_the_solutes_slip_mobility():
+    sim = build(parse_config(_with()))
+    mobility = np.asarray(sim.system.mobility[sim.system.n_membrane:])
+    D = theory.stokes_diffusivity(KT, sim.config.fluid.mu, sim.config.solutes.stokes_radius)
+    np.testing.assert_allclose(KT * mobility, D, rtol=1e-12)
+    assert D == pytest.approx(0.2964, rel=1e-3)  # Table 2's μ, a = 1 nm, 311.16 K: nm² ns⁻¹

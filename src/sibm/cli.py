@@ -245,11 +245,15 @@ def _check_vesicle(sim) -> bool:
     model = "(4.19)" if m.scale_entropy_correction else "(4.19) with N_p + N_v − 1, the literal model"
     R_hard = None if m.sigma == 0 else (theory.equilibrium_radius(cfg.solutes.count, kT, m.sigma) if m.scale_entropy_correction
                                         else theory.discrete_equilibrium_radius(cfg.solutes.count, n_v, kT, m.sigma))
+    R_eq = None if R_hard is None else float(theory.offset_wall_radius(R_hard, 2 * cfg.c))
     if cfg.solutes.count and R_hard is not None:
-        mobility = np.asarray(system.mobility[:n_v])
-        P = float(np.mean(mobility) * 4 * np.pi * m.radius**2 / n_v) if m.permeability is None else m.permeability
-        print(f"membrane: permeability {P:.4g} nm ns⁻¹ per amu nm⁻¹ ns⁻², volume relaxation time τ_V = R²/(4σP) ≈ "
-              f"{float(theory.volume_relaxation_time(R_hard, m.sigma, P)):.4g} ns at R = {float(R_hard):.4g} nm {model}")
+        P = m.effective_permeability(n_v, R_eq)
+        D = theory.stokes_diffusivity(kT, cfg.fluid.mu, cfg.solutes.stokes_radius)
+        print(f"membrane: volume relaxation time τ_V = R²/(4σP) ≈ {float(theory.volume_relaxation_time(R_eq, m.sigma, P)):.4g} "
+              f"ns, {theory.osmotic_relaxation_time(R_eq, m.sigma, P, D, 2 * cfg.c):.4g} ns with the solutes' diffusion "
+              f"(D = {D:.3g} nm² ns⁻¹, docs/theory.md), at the expected equilibrium R ≈ {R_eq:.4g} nm ({model} with the "
+              f"soft wall's offset 2c), where the slip velocity per pressure is P = {P:.4g} nm ns⁻¹ per amu nm⁻¹ ns⁻² "
+              "(γ_k fixed on the initial mesh)")
     if cfg.confinement.kind != "membrane":
         return True
     # the barrier on the initial mesh and on the mesh scaled to the expected equilibrium, R_hard moved
@@ -259,7 +263,6 @@ def _check_vesicle(sim) -> bool:
     X = np.asarray(sim.X0[:n_v])
     center = X.mean(axis=0)
     R0 = float(np.mean(np.linalg.norm(X - center, axis=1)))
-    R_eq = None if R_hard is None else float(theory.offset_wall_radius(R_hard, 2 * cfg.c))
     barriers = [weakest_crossing_energy(center + R / R0 * (X - center), system.mesh, float(wall["strength"]), cfg.c,
                                         cfg.grid.L) / kT for R in ((R0,) if R_hard is None else (R0, R_eq))]
     barrier = min(barriers)
@@ -268,7 +271,7 @@ def _check_vesicle(sim) -> bool:
     if cfg.time.scheme == "mc":
         attempts, per = cfg.time.steps, "move"
     else:
-        crossing_time = cfg.c**2 * 6 * np.pi * cfg.fluid.mu * cfg.solutes.stokes_radius / kT
+        crossing_time = cfg.c**2 / theory.stokes_diffusivity(kT, cfg.fluid.mu, cfg.solutes.stokes_radius)
         attempts, per = max(1.0, cfg.time.steps * cfg.time.dt / crossing_time), f"c²/D = {crossing_time:.3g} ns"
     needed = float(np.log(cfg.solutes.count * attempts))
     held = barrier > needed
@@ -298,7 +301,12 @@ def _plot(args):
     from sibm.sweep import is_sweep
 
     folder = Path(args.dir)
+    reference = None if args.reference is None else Path(args.reference)
+    if reference is not None and not (reference / "trajectory.h5").exists():
+        raise ConfigError(f"--reference {str(reference)!r}: no trajectory.h5 there (give a run folder)")
     if is_sweep(folder):
+        if reference is not None:
+            raise ConfigError(f"--reference: {str(folder)!r} is a sweep; a reference is drawn beside one vesicle run")
         try:
             paths = plot_sweep(folder)
         except ValueError as error:
@@ -316,9 +324,11 @@ def _plot(args):
         if not (run / "trajectory.h5").exists():
             raise ConfigError(f"{str(run)!r}: no trajectory.h5 to plot")
         try:
-            paths = plot_run(run)
+            paths = plot_run(run, reference)
         except OSError as error:  # h5py reports a damaged file as OSError
-            raise ConfigError(f"{str(run / 'trajectory.h5')!r}: cannot be read ({error})") from None
+            raise ConfigError(f"{str(run / 'trajectory.h5')!r} or the reference: cannot be read ({error})") from None
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
         for path in paths:
             print(f"wrote {path}")
     return EXIT_OK
@@ -510,6 +520,8 @@ def parser():
     q.set_defaults(func=_sweep)
     q = sub.add_parser("plot", help="make the figure for a run folder or a sweep folder")
     q.add_argument("dir")
+    q.add_argument("--reference", metavar="RUN", help="a vesicle run's exact equilibrium to draw beside it: the "
+                   "radius (mean ± SE after its output.equilibration) of RUN, e.g. its Monte Carlo run")
     q.set_defaults(func=_plot)
     q = sub.add_parser("theory", help="theoretical equilibrium radius, volume and pressure (4.19)-(4.20), and of dimers")
     q.add_argument("--particles", type=int, required=True, help="number of solutes N_p")

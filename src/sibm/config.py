@@ -88,6 +88,14 @@ class MembraneConfig(_Section):
                                           "area, the same physics on any mesh; instead of membrane.gamma")
     slip: Literal["isotropic", "normal"] = Field("isotropic", description="Υ⁻¹ = γ⁻¹I or γ⁻¹nnᵀ; §2")
 
+    def effective_permeability(self, n_vertices: int, radius: float) -> float:
+        """The slip velocity per pressure of the vesicle at radius R: γ_k stays what it was on the
+        initial sphere (A_k/P, or ``gamma``), so a vertex's share A_v = 4πR²/N_v moves at A_v/γ_k
+        per pressure: P (R/R_initial)² with ``permeability`` P, 4πR²/(N_v γ) with ``gamma``."""
+        if self.permeability is not None:
+            return self.permeability * (radius / self.radius) ** 2
+        return 4 * math.pi * radius**2 / (n_vertices * (self.gamma or DEFAULT_VERTEX_DRAG))
+
 
 class SolutesConfig(_Section):
     count: Int64 = Field(0, ge=0, description="number of solute particles N_p")

@@ -8,10 +8,97 @@ from sibm import io, theory
 from sibm.config import load_config
 
 
-def plot_run(folder: Path) -> list[Path]:
-    """Membrane runs: radius and volume against time with the theoretical lines (4.19); a spherical
-    well: the wall-pressure trace (4.9) against van 't Hoff; otherwise the temperature trace (4.5)
-    and the histogram of the time-averaged modal temperatures (4.7). Returns the files written."""
+def draw_vesicle(a, b, config, series, n_vertices: int, reference=None):
+    """Radius (a) and volume (b) against time with (4.19), the soft wall's offset line R(R − 2c) =
+    R₀², the exact equilibrium of a reference run (mean ± SE of a Monte Carlo run folder's radius
+    after its equilibration), and the fitted volume relaxation against τ_V = R²/(4σP). Returns the
+    fit (:func:`sibm.statistics.exponential_relaxation`), or None where none applies (dimers cut
+    mid-run, too few records, a fit that does not converge: said in the panel)."""
+    from sibm.statistics import exponential_relaxation, mean_stderr
+
+    t, kT = series["time"], config.kT
+    n, sigma = config.solutes.count, config.membrane.sigma
+    lines = [(f"(4.19), N_p = {n}", theory.equilibrium_radius(n, kT, sigma) if n else np.nan, n)]
+    if config.solutes.dimers:  # the dimers' theory at their K (hard wall, docs/theory.md), and the monomers'
+        K = config.solutes.spring_k
+        lines = [(f"{n // 2} dimers, K = {K:g}, hard wall", theory.dimer_equilibrium_radius(n // 2, K, kT, sigma)
+                  if K > 0 else theory.equilibrium_radius(n, kT, sigma), None),
+                 (f"(4.19), {n} monomers", theory.equilibrium_radius(n, kT, sigma), n)]
+    a.plot(t, series["radius"], lw=0.8)
+    b.plot(t, series["volume"], lw=0.8)
+    for style, (label, R, count) in zip(("--", "-."), lines):
+        a.axhline(R, ls=style, color="k", lw=0.8, label=f"{label}: {R:.1f} nm")
+        b.axhline(4 * np.pi / 3 * R**3, ls=style, color="k", lw=0.8)
+        if count is not None and not config.membrane.scale_entropy_correction:  # the literal model: the vertices push too
+            R = theory.discrete_equilibrium_radius(count, n_vertices, kT, config.membrane.sigma)
+            a.axhline(R, ls=":", color="C2", lw=0.8, label=f"with the {n_vertices} vertices' entropy, {label}: {R:.1f} nm")
+            b.axhline(4 * np.pi / 3 * R**3, ls=":", color="C2", lw=0.8)
+    if n and sigma > 0 and not config.solutes.dimers and config.confinement.kind == "membrane":
+        R = float(theory.offset_wall_radius(lines[0][1], 2 * config.c))
+        a.axhline(R, ls=":", color="C1", lw=0.8, label=f"(4.19) with the wall offset 2c: {R:.1f} nm")
+    if reference is not None:
+        ref_config = load_config(Path(reference) / io.CONFIG)
+        ref = mean_stderr(io.equilibrated_series(io.read_trajectory(reference)[0], ref_config.output.equilibration)["radius"])
+        a.axhspan(ref.mean - ref.stderr, ref.mean + ref.stderr, color="C3", alpha=0.3,
+                  label=f"{Path(reference).name}: {ref.mean:.2f} ± {ref.stderr:.2f} nm")
+        b.axhspan(*(4 * np.pi / 3 * (ref.mean + s * ref.stderr) ** 3 for s in (-1, 1)), color="C3", alpha=0.3)
+    if config.solutes.cut_time is not None:
+        for ax in (a, b):
+            ax.axvline(config.solutes.cut_time, color="C3", ls=":", label="springs cut")
+    fit = None
+    if config.solutes.cut_time is None and n and sigma > 0 and t.size >= 10:
+        try:
+            fit = exponential_relaxation(t, series["volume"])
+        except RuntimeError as error:  # scipy's curve_fit: no convergence
+            b.set_title(f"no relaxation fit: {error}", fontsize=8)
+    if fit is not None:
+        R = float(np.cbrt(3 * fit.final / (4 * np.pi)))
+        P = config.membrane.effective_permeability(n_vertices, R)
+        D = theory.stokes_diffusivity(kT, config.fluid.mu, config.solutes.stokes_radius)
+        tau_V = float(theory.volume_relaxation_time(R, sigma, P))
+        coupled = ("" if 2 * config.c >= R else  # the wall offset 2c of the soft wall: only for R > 2c
+                   f", with the solutes' diffusion {theory.osmotic_relaxation_time(R, sigma, P, D, 2 * config.c):.3g} ns")
+        b.plot(t, fit.final + (fit.initial - fit.final) * np.exp(-(t - t[0]) / fit.tau), color="C1", lw=1,
+               label=f"fit: τ = {fit.tau:.3g} ± {fit.tau_stderr:.2g} ns; theory: τ_V = R²/(4σP) = {tau_V:.3g} ns{coupled}")
+        b.legend(fontsize=8)
+    a.set(xlabel="time (ns)", ylabel="effective radius (4.15) (nm)")
+    b.set(xlabel="time (ns)", ylabel="volume (nm³)")
+    a.legend(fontsize=8)
+    return fit
+
+
+def plot_snapshots(folder: Path, snapshots: dict, faces) -> Path:
+    """The membrane (triangles) and the solutes at the first and the last snapshot, in 3-D."""
+    import matplotlib.pyplot as plt
+
+    times = snapshots["time"]
+    picks = sorted({0, times.size - 1})
+    fig = plt.figure(figsize=(5 * len(picks), 5))
+    X = snapshots["membrane"]
+    center, extent = X[picks].reshape(-1, 3).mean(axis=0), np.abs(X[picks] - X[picks].reshape(-1, 3).mean(axis=0)).max()
+    for i, k in enumerate(picks):
+        ax = fig.add_subplot(1, len(picks), i + 1, projection="3d")
+        x = X[k] - center
+        ax.plot_trisurf(x[:, 0], x[:, 1], x[:, 2], triangles=faces, color="C0", alpha=0.25, edgecolor="C0", lw=0.2)
+        if "solutes" in snapshots and snapshots["solutes"].shape[1]:
+            p = snapshots["solutes"][k] - center
+            ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=6, color="C3")
+        ax.set(xlim=(-extent, extent), ylim=(-extent, extent), zlim=(-extent, extent), xlabel="x (nm)",
+               ylabel="y (nm)", zlabel="z (nm)", title=f"t = {times[k]:.4g} ns")
+        ax.set_box_aspect((1, 1, 1))
+    fig.tight_layout()
+    path = Path(folder) / "snapshots.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_run(folder: Path, reference=None) -> list[Path]:
+    """Membrane runs: radius and volume against time with the theoretical lines (4.19) (and a
+    reference run's equilibrium, :func:`draw_vesicle`), and the vesicle at its first and last
+    snapshot; a spherical well: the wall-pressure trace (4.9) against van 't Hoff; otherwise the
+    temperature trace (4.5) and the histogram of the time-averaged modal temperatures (4.7).
+    Returns the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -19,40 +106,23 @@ def plot_run(folder: Path) -> list[Path]:
 
     folder = Path(folder)
     config = load_config(folder / io.CONFIG)
-    series, snapshots, _ = io.read_trajectory(folder)
+    series, snapshots, faces = io.read_trajectory(folder)
     t = series["time"]
-    kT = config.kT
     path = folder / "plot.png"
+    paths = [path]
+    if reference is not None and "radius" not in series:
+        raise ValueError(f"--reference {str(reference)!r}: only a vesicle run ({str(folder)!r} is not one) is drawn "
+                         "against a reference")
     if "radius" in series:
         fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-        n, sigma = config.solutes.count, config.membrane.sigma
-        lines = [(f"(4.19), N_p = {n}", theory.equilibrium_radius(n, kT, sigma) if n else np.nan, n)]
-        if config.solutes.dimers:  # the dimers' theory at their K (hard wall, docs/theory.md), and the monomers'
-            K = config.solutes.spring_k
-            lines = [(f"{n // 2} dimers, K = {K:g}, hard wall", theory.dimer_equilibrium_radius(n // 2, K, kT, sigma)
-                      if K > 0 else theory.equilibrium_radius(n, kT, sigma), None),
-                     (f"(4.19), {n} monomers", theory.equilibrium_radius(n, kT, sigma), n)]
-        a.plot(t, series["radius"], lw=0.8)
-        b.plot(t, series["volume"], lw=0.8)
-        n_vertices = snapshots["membrane"].shape[1]
-        for style, (label, R, count) in zip(("--", "-."), lines):
-            a.axhline(R, ls=style, color="k", lw=0.8, label=f"{label}: {R:.1f} nm")
-            b.axhline(4 * np.pi / 3 * R**3, ls=style, color="k", lw=0.8)
-            if count is not None and not config.membrane.scale_entropy_correction:  # the literal model: the vertices push too
-                R = theory.discrete_equilibrium_radius(count, n_vertices, kT, config.membrane.sigma)
-                a.axhline(R, ls=":", color="C2", lw=0.8, label=f"with the {n_vertices} vertices' entropy, {label}: {R:.1f} nm")
-                b.axhline(4 * np.pi / 3 * R**3, ls=":", color="C2", lw=0.8)
-        if config.solutes.cut_time is not None:
-            for ax in (a, b):
-                ax.axvline(config.solutes.cut_time, color="C3", ls=":", label="springs cut")
-        a.set(xlabel="time (ns)", ylabel="effective radius (4.15) (nm)")
-        b.set(xlabel="time (ns)", ylabel="volume (nm³)")
-        a.legend(fontsize=8)
+        draw_vesicle(a, b, config, series, snapshots["membrane"].shape[1], reference)
+        if snapshots["time"].size:
+            paths.append(plot_snapshots(folder, snapshots, faces))
     elif "wall_pressure" in series:
         fig, a = plt.subplots(figsize=(8, 4))
         from sibm.builder import build
 
-        R = config.confinement.radius
+        R, kT = config.confinement.radius, config.kT
         lam = float(build(config).system.term("interaction").params["strength"])  # the well (4.8)
         hard = theory.van_t_hoff_pressure(config.solutes.count, kT, 4 * np.pi / 3 * R**3)
         soft = theory.soft_well_wall_pressure(config.solutes.count, kT, R, lam, config.c)
@@ -76,7 +146,7 @@ def plot_run(folder: Path) -> list[Path]:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return [path]
+    return paths
 
 
 def plot_sweep(folder: Path) -> list[Path]:

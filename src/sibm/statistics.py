@@ -82,3 +82,38 @@ def compare(a, b) -> Comparison:
     spread = np.hypot(ea.stderr, eb.stderr)
     z = (ea.mean - eb.mean) / spread if spread > 0 else (0.0 if ea.mean == eb.mean else np.copysign(np.inf, ea.mean - eb.mean))
     return Comparison(ea, eb, float(z), two_sample_ks(a, b))
+
+
+class Relaxation(NamedTuple):
+    tau: float  # relaxation time, in the unit of t
+    tau_stderr: float
+    final: float  # y_∞
+    final_stderr: float
+    initial: float  # the fit's y at t[0]
+
+
+def exponential_relaxation(t, y) -> Relaxation:
+    """Least-squares fit of y(t) = y_∞ + (y₀ − y_∞) exp(−(t − t₀)/τ) to a relaxing, fluctuating series
+    (a vesicle's volume relaxing to its osmotic equilibrium, docs/validation/table1.md). The
+    standard errors are the fit's, scaled by √τ_int of its residuals: a correlated series carries
+    about n/τ_int independent residuals."""
+    from scipy.optimize import curve_fit
+
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    if t.ndim != 1 or t.shape != y.shape or t.size < 10:
+        raise ValueError(f"need two 1-D series of one length ≥ 10, got shapes {t.shape} and {y.shape}")
+    s = t - t[0]
+    tail = y[2 * y.size // 3:].mean()
+    # first guess of τ: when the running offset from the tail's mean first falls below 1/e of its start
+    smooth = np.convolve(y - tail, np.ones(max(1, y.size // 50)) / max(1, y.size // 50), mode="same")
+    below = np.abs(smooth) < np.abs(smooth[0]) / np.e
+    guess = s[int(np.argmax(below))] if below.any() and np.argmax(below) > 0 else s[-1] / 10
+
+    def model(s, final, initial, tau):
+        return final + (initial - final) * np.exp(-s / tau)
+
+    p, cov = curve_fit(model, s, y, p0=(tail, y[: max(1, y.size // 100)].mean(), max(guess, s[1])),
+                       bounds=([-np.inf, -np.inf, s[1] / 10], [np.inf, np.inf, 100 * s[-1]]))
+    inflation = integrated_autocorrelation_time(y - model(s, *p))
+    err = np.sqrt(np.diag(cov) * inflation)
+    return Relaxation(float(p[2]), float(err[2]), float(p[0]), float(err[0]), float(p[1]))

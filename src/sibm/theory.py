@@ -83,6 +83,43 @@ def volume_relaxation_time(radius, sigma, permeability):
     return np.asarray(radius) ** 2 / (4.0 * np.asarray(sigma) * np.asarray(permeability))
 
 
+def stokes_diffusivity(kT, mu, radius):
+    """D = k_BT/(6πμa): a solute's diffusivity through its own slip (3.14) with the Stokes drag of
+    radius a; the fluctuating fluid adds k_BT times the grid's self-mobility (8 % at a = 1 nm,
+    h = 7.8 nm: tests/test_diffusion.py)."""
+    return kT / (6 * np.pi * mu * radius)
+
+
+def osmotic_relaxation_time(radius, sigma, permeability, diffusivity, wall_offset: float = 0.0):
+    """The slowest decay time of a spherical vesicle's volume when the solutes must diffuse to follow
+    the wall (docs/validation/table1.md). The solutes fill the ball of radius ρ = R − d (a wall of
+    effective thickness d = ``wall_offset``, as in :func:`offset_wall_radius`); their density obeys
+    ∂n/∂t = D∇²n with the flux D ∂n/∂r = −n Ṙ at the moving edge, and the membrane slips at
+    Ṙ = (P/R²)(k_BT n(ρ) ρ² − 2σR) (the solutes' force on 4πρ² against the tension's on 4πR²).
+    Linearized about the balance k_BT n ρ² = 2σR, the radial mode n − n_eq ∝ j₀(xr/ρ) e^{−t/τ} exists
+    when D x²/ρ² = (2σP/R²)((R/ρ)(x j₀(x)/j₁(x) − 2) + 1), and τ = ρ²/(D x²) at the lowest root.
+    Limits: D → ∞ gives R²/(2σP(1 + R/ρ)), τ_V = R²/(4σP) at d = 0; P → ∞ at d = 0 the diffusive
+    R²/(x*² D) with tan x* = x*/(1 − x*²), x* ≈ 2.744."""
+    from scipy.optimize import brentq
+    from scipy.special import spherical_jn
+
+    R, sigma, P, D, d = (float(v) for v in (radius, sigma, permeability, diffusivity, wall_offset))
+    if min(R, sigma, P, D) <= 0 or not 0 <= d < R:
+        raise ValueError(f"radius {R:g}, sigma {sigma:g}, permeability {P:g}, diffusivity {D:g}: all must be > 0, "
+                         f"and the wall offset {d:g} in [0, R)")
+    rho = R - d
+
+    def balance(x):
+        f = x * spherical_jn(0, x) / spherical_jn(1, x)
+        return D * x**2 / rho**2 - 2 * sigma * P / R**2 * ((R / rho) * (f - 2) + 1)
+
+    # the right side falls from its D → ∞ value at x → 0 to zero where x j₀/j₁ = 2 − ρ/R, below x = π
+    top = brentq(lambda x: x * spherical_jn(0, x) / spherical_jn(1, x) - 2 + rho / R, 1e-6, np.pi - 1e-12,
+                 xtol=1e-15, rtol=1e-15)
+    x = brentq(balance, 1e-6, top, xtol=1e-15, rtol=1e-15)
+    return rho**2 / (D * x**2)
+
+
 def excess_area_estimate(n_vertices, radius, kT, kappa_b, sigma):
     """ΔA/A ≈ (1/8π) Σ_{l=2}^{l_max} 2l k_BT / (κ_b l² + σR²) with l_max = ⌊√N_v⌋: the thermal
     excess area of a quasi-spherical membrane of N_v vertices (its modes l ≤ l_max), a crumpling
