@@ -1,7 +1,7 @@
 """Fig. 4: the vesicle's equilibrium radius against the number of solutes N_p, from run folders
 (Monte Carlo references or SIBM runs of the Table 1 configs), against (4.19), against (4.19) moved
 out by a wall of effective thickness d (R(R − d) = R₀², docs/theory.md), and the paper's points
-(Table 1); and a Markdown table of the same.
+(Table 1, drawn only at Table 2's σ and T); and a Markdown table of the same.
 
 Run: ``python examples/fig4.py runs/table1_np50_mc runs/table1_np100_mc ... --wall-offset 15.0
 --out fig4.png`` (seconds). Each run's mean radius (enclosed volume) and its SE are taken after
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sibm import io, theory
+from sibm import io, theory, units
 from sibm.config import load_config
 from sibm.statistics import mean_stderr
 
@@ -31,7 +31,7 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    points, sigma, kT, schemes = [], None, None, set()
+    points, sigma, kT = [], None, None
     for folder in map(Path, args.runs):
         config = load_config(folder / io.CONFIG)
         if not config.membrane.enabled or config.solutes.count == 0:
@@ -39,28 +39,32 @@ def main():
         if sigma is not None and (config.membrane.sigma, config.kT) != (sigma, kT):
             raise SystemExit(f"{folder}: σ or T differs from the other runs; one curve needs one σ and T")
         sigma, kT = config.membrane.sigma, config.kT
-        schemes.add(config.time.scheme)
         radius = io.equilibrated_series(io.read_trajectory(folder)[0], config.output.equilibration)["radius"]
-        points.append((config.solutes.count, mean_stderr(radius)))
+        points.append((config.solutes.count, mean_stderr(radius), config.time.scheme))
     points.sort(key=lambda p: p[0])
     d = args.wall_offset
-    print("| N_p | R (nm) | (4.19) | wall offset d | (R − offset)/SE | paper |")
-    print("|---|---|---|---|---|---|")
-    for n, est in points:
+    print("| N_p | scheme | R (nm) | (4.19) | wall offset d | (R − offset)/SE | paper |")
+    print("|---|---|---|---|---|---|---|")
+    for n, est, scheme in points:
         hard = float(theory.equilibrium_radius(n, kT, sigma))
         soft = float(theory.offset_wall_radius(hard, d))
-        print(f"| {n} | {est.mean:.2f} ± {est.stderr:.2f} | {hard:.2f} | {soft:.2f} | {(est.mean - soft) / est.stderr:+.1f} | "
+        print(f"| {n} | {scheme} | {est.mean:.2f} ± {est.stderr:.2f} | {hard:.2f} | {soft:.2f} | {(est.mean - soft) / est.stderr:+.1f} | "
               f"{PAPER_TABLE_1.get(n, float('nan')):.2f} |")
-    n = np.linspace(1, 1.1 * max(max(p[0] for p in points), 300), 200)
+    paper = sigma == units.SURFACE_TENSION and kT == units.BOLTZMANN * units.TEMPERATURE  # Table 2's σ and T
+    n = np.linspace(1, 1.1 * max(max(p[0] for p in points), 300 if paper else 0), 200)
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     ax.plot(n, theory.equilibrium_radius(n, kT, sigma), "k-", lw=1, label="(4.19)")
     ax.plot(n, theory.offset_wall_radius(theory.equilibrium_radius(n, kT, sigma), d), "C0--", lw=1,
             label=f"(4.19), wall offset d = {d:g} nm")
-    name = " / ".join("Monte Carlo" if s == "mc" else "SIBM" for s in sorted(schemes))
-    ax.errorbar([p[0] for p in points], [p[1].mean for p in points], yerr=[p[1].stderr for p in points], fmt="o",
-                capsize=3, color="C3", label=f"{name} (mean ± SE)")
-    ax.plot(list(PAPER_TABLE_1), list(PAPER_TABLE_1.values()), "s", mfc="none", color="C2", label="paper, Table 1")
-    ax.set(xlabel="N_p", ylabel="R (nm), from the enclosed volume", title="Fig. 4: equilibrium radius against N_p")
+    for scheme, style, color in (("mc", "o", "C3"), ("explicit", "^", "C0"), ("implicit", "v", "C4")):
+        ours = [p for p in points if p[2] == scheme]
+        if ours:
+            ax.errorbar([p[0] for p in ours], [p[1].mean for p in ours], yerr=[p[1].stderr for p in ours], fmt=style,
+                        capsize=3, color=color, label=f"{'Monte Carlo' if scheme == 'mc' else 'SIBM, ' + scheme} (mean ± SE)")
+    if paper:
+        ax.plot(list(PAPER_TABLE_1), list(PAPER_TABLE_1.values()), "s", mfc="none", color="C2", label="paper, Table 1")
+    ax.set(xlabel="N_p", ylabel="R (nm), from the enclosed volume",
+           title=f"Fig. 4: equilibrium radius against N_p (σ = {sigma:g} amu ns⁻²)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(args.out, dpi=110)

@@ -248,3 +248,12 @@ def test_compare_agrees_with_itself_and_sees_a_changed_temperature(tmp_path, cap
     assert "not recorded by both runs" in capsys.readouterr().err
     assert main(["compare", str(a), str(tmp_path)]) == 2
     assert main(["compare", str(a), str(b), "--after", "1e9"]) == 2
+
+
+def test_snapshot_picks_add_the_cut_and_halfway_after_it():
+    from sibm.plots import snapshot_picks
+
+    times = np.arange(11) * 100.0
+    assert snapshot_picks(times) == [0, 10]
+    assert snapshot_picks(times, 420.0) == [0, 4, 7, 10]  # halfway from 400 to 1000 is 700
+    assert snapshot_picks(times, 2000.0) == [0, 10]  # a cut after the run's end draws none

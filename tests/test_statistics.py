@@ -75,8 +75,9 @@ def test_compare_z_is_the_difference_in_combined_standard_errors():
 
 def test_exponential_relaxation_recovers_tau_within_its_standard_error():
     """Noiseless: τ, y_∞ and y₀ exact. With AR(1) noise (τ_int = (1 + φ)/(1 − φ) = 19 samples) on a
-    relaxation of τ = 150 over 2000 time units, 30 series give (τ̂ − τ)/SE and (ŷ_∞ − y_∞)/SE of mean 0
-    (± 0.18) and spread 1 (± 0.13): the SE counts the correlated residuals by their effective number."""
+    relaxation of τ = 150 over 2000 time units, 100 series give (τ̂ − τ)/SE and (ŷ_∞ − y_∞)/SE of mean 0
+    (± 0.1) and spread 1 (± 0.07): the SE counts the correlated residuals by their effective number (a
+    √2 error, another τ_int convention, would fail)."""
     from sibm.statistics import exponential_relaxation
 
     t = np.arange(4000) * 0.5
@@ -84,9 +85,9 @@ def test_exponential_relaxation_recovers_tau_within_its_standard_error():
     assert np.allclose((exact.tau, exact.final, exact.initial), (150.0, 40.0, 50.0), rtol=1e-8)
     phi = 0.9
     z = []
-    for k in range(30):
+    for k in range(100):
         fit = exponential_relaxation(t, 40 + 10 * np.exp(-t / 150.0) + np.sqrt(1 - phi**2) * _ar1(phi, t.size, 300 + k))
         z.append(((fit.tau - 150.0) / fit.tau_stderr, (fit.final - 40.0) / fit.final_stderr))
     z = np.asarray(z)
-    assert np.all(np.abs(z.mean(axis=0)) < 4 * 0.18)
-    assert np.all(np.abs(z.std(axis=0) - 1.0) < 4 * 0.13)
+    assert np.all(np.abs(z.mean(axis=0)) < 4 * 0.1)
+    assert np.all(np.abs(z.std(axis=0) - 1.0) < 4 * 0.07)

@@ -162,8 +162,8 @@ def _slowest_linear_decay_time(R, sigma, P, D, d, cells):
     slip[cells] += P / R**2 * (4 * sigma * R / rho - 2 * sigma)
     A[cells] = slip
     A[cells - 1] -= rho**2 * kT_n * slip / shells[-1]  # the edge's flux D ∂m/∂r = −n_eq δ̇
-    rates = -np.linalg.eigvals(A).real
-    return 1 / np.min(rates[rates > 1e-9 * rates.max()])
+    rates = np.sort(-np.linalg.eigvals(A).real)
+    return 1 / rates[1]  # the slowest after the neutral mode (a change of N_p: a new balance)
 
 
 @pytest.mark.parametrize("offset", [0.0, 15.0])
@@ -183,6 +183,9 @@ def test_osmotic_relaxation_time_is_the_slowest_mode_of_the_radial_problem(offse
     x = brentq(lambda x: np.tan(x) - x / (1 - x**2), 2.0, 3.0, xtol=1e-15)
     assert x == pytest.approx(2.7437, abs=1e-4)
     assert theory.osmotic_relaxation_time(R, sigma, 1e12, D) == pytest.approx(R**2 / (x**2 * D), rel=1e-6)
+    for P_far, D_far in ((1e-7, 100.0), (10.0, 1e-3)):  # far into either limit, still the slowest mode
+        assert theory.osmotic_relaxation_time(R, sigma, P_far, D_far, offset) == pytest.approx(
+            _slowest_linear_decay_time(R, sigma, P_far, D_far, offset, 400), rel=1e-4)
 
 
 def test_stokes_diffusivity_is_k_BT_times_the_solutes_slip_mobility():

@@ -91,7 +91,10 @@ class MembraneConfig(_Section):
     def effective_permeability(self, n_vertices: int, radius: float) -> float:
         """The slip velocity per pressure of the vesicle at radius R: γ_k stays what it was on the
         initial sphere (A_k/P, or ``gamma``), so a vertex's share A_v = 4πR²/N_v moves at A_v/γ_k
-        per pressure: P (R/R_initial)² with ``permeability`` P, 4πR²/(N_v γ) with ``gamma``."""
+        per pressure: P (R/R_initial)² with ``permeability`` P, 4πR²/(N_v γ) with ``gamma``. A sphere's
+        value: with R the (4.15) radius of an icosphere, the flux per 4πR² is higher by the mesh's
+        area over 4πR² and its (R_initial/R₀)², R₀ the initial (4.15) radius: 2.7 % at 162 vertices,
+        0.7 % at 642. Consequence: τ_V = R²/(4σP) is R_initial²/(4σP) at any R."""
         if self.permeability is not None:
             return self.permeability * (radius / self.radius) ** 2
         return 4 * math.pi * radius**2 / (n_vertices * (self.gamma or DEFAULT_VERTEX_DRAG))

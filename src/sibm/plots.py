@@ -13,7 +13,7 @@ def draw_vesicle(a, b, config, series, n_vertices: int, reference=None):
     R₀², the exact equilibrium of a reference run (mean ± SE of a Monte Carlo run folder's radius
     after its equilibration), and the fitted volume relaxation against τ_V = R²/(4σP). Returns the
     fit (:func:`sibm.statistics.exponential_relaxation`), or None where none applies (dimers cut
-    mid-run, too few records, a fit that does not converge: said in the panel)."""
+    mid-run, a Monte Carlo run, too few records, a fit that does not converge: said in the panel)."""
     from sibm.statistics import exponential_relaxation, mean_stderr
 
     t, kT = series["time"], config.kT
@@ -38,7 +38,11 @@ def draw_vesicle(a, b, config, series, n_vertices: int, reference=None):
         a.axhline(R, ls=":", color="C1", lw=0.8, label=f"(4.19) with the wall offset 2c: {R:.1f} nm")
     if reference is not None:
         ref_config = load_config(Path(reference) / io.CONFIG)
-        ref = mean_stderr(io.equilibrated_series(io.read_trajectory(reference)[0], ref_config.output.equilibration)["radius"])
+        ref_series = io.equilibrated_series(io.read_trajectory(reference)[0], ref_config.output.equilibration)
+        if "radius" not in ref_series or ref_series["radius"].size < 2:
+            raise ValueError(f"--reference {str(reference)!r}: no vesicle radius recorded after its "
+                             f"output.equilibration = {ref_config.output.equilibration:g}")
+        ref = mean_stderr(ref_series["radius"])
         a.axhspan(ref.mean - ref.stderr, ref.mean + ref.stderr, color="C3", alpha=0.3,
                   label=f"{Path(reference).name}: {ref.mean:.2f} ± {ref.stderr:.2f} nm")
         b.axhspan(*(4 * np.pi / 3 * (ref.mean + s * ref.stderr) ** 3 for s in (-1, 1)), color="C3", alpha=0.3)
@@ -46,7 +50,7 @@ def draw_vesicle(a, b, config, series, n_vertices: int, reference=None):
         for ax in (a, b):
             ax.axvline(config.solutes.cut_time, color="C3", ls=":", label="springs cut")
     fit = None
-    if config.solutes.cut_time is None and n and sigma > 0 and t.size >= 10:
+    if config.solutes.cut_time is None and config.time.scheme != "mc" and n and sigma > 0 and t.size >= 10:
         try:
             fit = exponential_relaxation(t, series["volume"])
         except RuntimeError as error:  # scipy's curve_fit: no convergence
@@ -58,21 +62,32 @@ def draw_vesicle(a, b, config, series, n_vertices: int, reference=None):
         tau_V = float(theory.volume_relaxation_time(R, sigma, P))
         coupled = ("" if 2 * config.c >= R else  # the wall offset 2c of the soft wall: only for R > 2c
                    f", with the solutes' diffusion {theory.osmotic_relaxation_time(R, sigma, P, D, 2 * config.c):.3g} ns")
-        b.plot(t, fit.final + (fit.initial - fit.final) * np.exp(-(t - t[0]) / fit.tau), color="C1", lw=1,
-               label=f"fit: τ = {fit.tau:.3g} ± {fit.tau_stderr:.2g} ns; theory: τ_V = R²/(4σP) = {tau_V:.3g} ns{coupled}")
-        b.legend(fontsize=8)
+        b.plot(t, fit.final + (fit.initial - fit.final) * np.exp(-(t - t[0]) / fit.tau), color="C1", lw=1)
+        b.set_title(f"fit (orange): τ = {fit.tau:.3g} ± {fit.tau_stderr:.2g} ns;\ntheory: τ_V = R²/(4σP) = {tau_V:.3g} ns"
+                    f"{coupled}", fontsize=8)
     a.set(xlabel="time (ns)", ylabel="effective radius (4.15) (nm)")
     b.set(xlabel="time (ns)", ylabel="volume (nm³)")
     a.legend(fontsize=8)
     return fit
 
 
-def plot_snapshots(folder: Path, snapshots: dict, faces) -> Path:
-    """The membrane (triangles) and the solutes at the first and the last snapshot, in 3-D."""
+def snapshot_picks(times, cut_time=None) -> list:
+    """Indices of the snapshots :func:`plot_snapshots` draws: the first, the last, and with a cut
+    inside the run the one nearest the cut and the one nearest halfway from it to the end."""
+    picks = {0, len(times) - 1}
+    if cut_time is not None and times[-1] > cut_time:
+        cut = int(np.argmin(np.abs(times - cut_time)))
+        picks |= {cut, int(np.argmin(np.abs(times - 0.5 * (times[cut] + times[-1]))))}
+    return sorted(picks)
+
+
+def plot_snapshots(folder: Path, snapshots: dict, faces, cut_time=None) -> Path:
+    """The membrane (triangles) and the solutes in 3-D at the first and the last snapshot, and for
+    dimers whose springs are cut (Fig. 7(a)) also at the cut and halfway from it to the end."""
     import matplotlib.pyplot as plt
 
     times = snapshots["time"]
-    picks = sorted({0, times.size - 1})
+    picks = snapshot_picks(times, cut_time)
     fig = plt.figure(figsize=(5 * len(picks), 5))
     X = snapshots["membrane"]
     center, extent = X[picks].reshape(-1, 3).mean(axis=0), np.abs(X[picks] - X[picks].reshape(-1, 3).mean(axis=0)).max()
@@ -117,7 +132,7 @@ def plot_run(folder: Path, reference=None) -> list[Path]:
         fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
         draw_vesicle(a, b, config, series, snapshots["membrane"].shape[1], reference)
         if snapshots["time"].size:
-            paths.append(plot_snapshots(folder, snapshots, faces))
+            paths.append(plot_snapshots(folder, snapshots, faces, config.solutes.cut_time))
     elif "wall_pressure" in series:
         fig, a = plt.subplots(figsize=(8, 4))
         from sibm.builder import build

@@ -116,7 +116,11 @@ def osmotic_relaxation_time(radius, sigma, permeability, diffusivity, wall_offse
     # the right side falls from its D → ∞ value at x → 0 to zero where x j₀/j₁ = 2 − ρ/R, below x = π
     top = brentq(lambda x: x * spherical_jn(0, x) / spherical_jn(1, x) - 2 + rho / R, 1e-6, np.pi - 1e-12,
                  xtol=1e-15, rtol=1e-15)
-    x = brentq(balance, 1e-6, top, xtol=1e-15, rtol=1e-15)
+    fast = R**2 / (2 * sigma * P * (1 + R / rho))  # the D → ∞ limit
+    low = 1e-6 * top
+    if balance(low) >= 0:  # the root lies below 1e-6 top: τ is the limit to (1e-6 top)² ≈ 1e-12 relative
+        return fast
+    x = brentq(balance, low, top, xtol=1e-15 * top, rtol=1e-15)
     return rho**2 / (D * x**2)
 
 
