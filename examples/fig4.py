@@ -5,7 +5,8 @@ out by a wall of effective thickness d (R(R − d) = R₀², docs/theory.md), an
 
 Run: ``python examples/fig4.py runs/table1_np50_mc runs/table1_np100_mc ... --wall-offset 15.0
 --out fig4.png`` (seconds). Each run's mean radius (enclosed volume) and its SE are taken after
-the run's ``output.equilibration``.
+the run's ``output.equilibration`` (Monte Carlo) or, for a dynamic run, after its volume has relaxed
+(`sibm.statistics.relaxed_after`, as examples/fig56.py).
 """
 
 import argparse
@@ -15,7 +16,7 @@ import numpy as np
 
 from sibm import io, theory, units
 from sibm.config import load_config
-from sibm.statistics import mean_stderr
+from sibm.statistics import mean_stderr, relaxed_after
 
 PAPER_TABLE_1 = {50: 70.7333, 100: 99.1332, 200: 137.8191, 300: 169.8998}  # N_p: R_simulation (nm)
 
@@ -39,18 +40,25 @@ def main():
         if sigma is not None and (config.membrane.sigma, config.kT) != (sigma, kT):
             raise SystemExit(f"{folder}: σ or T differs from the other runs; one curve needs one σ and T")
         sigma, kT = config.membrane.sigma, config.kT
-        radius = io.equilibrated_series(io.read_trajectory(folder)[0], config.output.equilibration)["radius"]
+        series = io.read_trajectory(folder)[0]
+        after = config.output.equilibration  # a dynamic run: after its volume has relaxed (relaxed_after)
+        if config.time.scheme != "mc":
+            try:
+                after = relaxed_after(series["time"], series["radius"], after)
+            except ValueError as error:
+                raise SystemExit(f"{folder}: {error}") from None
+        radius = io.equilibrated_series(series, after)["radius"]
         points.append((config.solutes.count, mean_stderr(radius), config.time.scheme))
     points.sort(key=lambda p: p[0])
     d = args.wall_offset
+    paper = sigma == units.SURFACE_TENSION and kT == units.BOLTZMANN * units.TEMPERATURE  # Table 2's σ and T
     print("| N_p | scheme | R (nm) | (4.19) | wall offset d | (R − offset)/SE | paper |")
     print("|---|---|---|---|---|---|---|")
     for n, est, scheme in points:
         hard = float(theory.equilibrium_radius(n, kT, sigma))
         soft = float(theory.offset_wall_radius(hard, d))
         print(f"| {n} | {scheme} | {est.mean:.2f} ± {est.stderr:.2f} | {hard:.2f} | {soft:.2f} | {(est.mean - soft) / est.stderr:+.1f} | "
-              f"{PAPER_TABLE_1.get(n, float('nan')):.2f} |")
-    paper = sigma == units.SURFACE_TENSION and kT == units.BOLTZMANN * units.TEMPERATURE  # Table 2's σ and T
+              f"{f'{PAPER_TABLE_1[n]:.2f}' if paper and n in PAPER_TABLE_1 else '–'} |")
     n = np.linspace(1, 1.1 * max(max(p[0] for p in points), 300 if paper else 0), 200)
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     ax.plot(n, theory.equilibrium_radius(n, kT, sigma), "k-", lw=1, label="(4.19)")

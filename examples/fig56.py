@@ -3,12 +3,13 @@ per run) with (4.19), the soft wall's offset line, its Monte Carlo reference and
 relaxation; and a Markdown table of the equilibrium against the reference.
 
 Run: ``python examples/fig56.py runs/reduced_np24:runs/reduced_np24_mc ... --out figs56.png``
-(seconds). Each argument is RUN or RUN:REFERENCE. τ_V = R²/(4σP) is the membrane-limited
+(seconds). Each argument is RUN or RUN:REFERENCE (a Monte Carlo run of the same config). τ_V = R²/(4σP) is the membrane-limited
 relaxation time; "τ with diffusion" the slowest mode when the solutes (D = k_BT/(6πμa)) must diffuse
-to follow the wall, with the wall offset 2c (`sibm.theory.osmotic_relaxation_time`). The equilibrium averages start at
-t₀ + 5τ, τ the fitted volume relaxation time (the initial offset has decayed to e⁻⁵ < 1 %), or at
-the run's ``output.equilibration`` if that is later; the reference's after its own
-``output.equilibration``. Means ± autocorrelation-corrected SE; z = (R − R_ref)/combined SE.
+to follow the wall, with the wall offset 2c (`sibm.theory.osmotic_relaxation_time`). The equilibrium averages start where
+the radius first crosses the mean of its second half, plus one autocorrelation time, or at the
+run's ``output.equilibration`` if that is later (`sibm.statistics.relaxed_after`); the
+reference's after its own ``output.equilibration``. τ is the exponential fit to V(t). Means ±
+autocorrelation-corrected SE; z = (R − R_ref)/combined SE.
 """
 
 import argparse
@@ -19,7 +20,7 @@ import numpy as np
 from sibm import io, theory
 from sibm.config import load_config
 from sibm.plots import draw_vesicle
-from sibm.statistics import compare, mean_stderr
+from sibm.statistics import compare, mean_stderr, relaxed_after
 
 
 def equilibrium(folder: Path, after: float) -> dict:
@@ -51,9 +52,10 @@ def main():
         axes[0, column].set_title(f"{run.name}: N_p = {n}", fontsize=9)
         if fit is None:
             raise SystemExit(f"{run}: no volume relaxation could be fitted")
-        after = max(config.output.equilibration, float(series["time"][0]) + 5 * fit.tau)
-        if after >= series["time"][-1]:
-            raise SystemExit(f"{run}: t₀ + 5τ = {after:.4g} ns is past the run's end; run it longer")
+        try:
+            after = relaxed_after(series["time"], series["radius"], config.output.equilibration)
+        except ValueError as error:
+            raise SystemExit(f"{run}: {error}") from None
         ours = equilibrium(run, after)
         R = mean_stderr(ours["radius"])
         P = config.membrane.effective_permeability(n_v, R.mean)  # γ_k fixed on the initial mesh

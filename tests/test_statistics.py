@@ -1,6 +1,7 @@
 """Standard errors of correlated series."""
 
 import numpy as np
+import pytest
 
 from sibm.statistics import integrated_autocorrelation_time, mean_stderr
 
@@ -91,3 +92,30 @@ def test_exponential_relaxation_recovers_tau_within_its_standard_error():
     z = np.asarray(z)
     assert np.all(np.abs(z.mean(axis=0)) < 4 * 0.1)
     assert np.all(np.abs(z.std(axis=0) - 1.0) < 4 * 0.07)
+
+
+def test_relaxed_after_leaves_no_measurable_transient():
+    """One slow mode relaxing from 30 sd off: an AR(1) series (φ = e^{−Δt/τ}, τ = 50 samples) started
+    there. The criterion falls after ln(30) τ and well before the end; over 40 series the means after it
+    sit on the limit 0 (within 4 of their standard errors across the series), while the means of whole
+    series sit 30τ/n = 0.25 high, which that test sees. A series that does not relax is refused."""
+    from sibm.statistics import relaxed_after
+
+    n, tau = 6000, 50.0
+    phi = np.exp(-1 / tau)
+    t = np.arange(n, dtype=float)
+    after_means, whole_means, starts = [], [], []
+    for k in range(40):
+        y = _ar1(phi, n, 500 + k) * np.sqrt(1 - phi**2)  # unit variance
+        y += 30 * phi ** t  # the deterministic offset decays as e^{−t/τ} along with the noise's memory
+        after = relaxed_after(t, y)
+        after_means.append(y[t >= after].mean())
+        whole_means.append(y.mean())
+        starts.append(after)
+    assert np.log(30) * tau < min(starts) and max(starts) < n / 2
+    for means, biased in ((after_means, False), (whole_means, True)):
+        z = np.mean(means) / (np.std(means, ddof=1) / np.sqrt(len(means)))
+        assert (z > 4) if biased else (abs(z) < 4)
+    assert relaxed_after(t, y, minimum=5000.0) == 5000.0
+    with pytest.raises(ValueError, match="not relaxed"):
+        relaxed_after(t, 10 * np.exp(-t / 1e5))

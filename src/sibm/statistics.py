@@ -117,3 +117,23 @@ def exponential_relaxation(t, y) -> Relaxation:
     inflation = integrated_autocorrelation_time(y - model(s, *p))
     err = np.sqrt(np.diag(cov) * inflation)
     return Relaxation(float(p[2]), float(err[2]), float(p[0]), float(err[0]), float(p[1]))
+
+
+def relaxed_after(t, y, minimum: float = 0.0) -> float:
+    """The equilibration criterion of a relaxing run (docs/validation/table1.md): the first time y
+    crosses the mean of its second half, from the side where it started, plus five integrated
+    autocorrelation times of the rest (in the unit of t), or ``minimum`` if later. Meant for one slow
+    mode whose relaxation and fluctuations share a time scale (a vesicle's volume): at the crossing the
+    offset is about one fluctuation, and five times later e⁻⁵ of it. A run that does not cross it in
+    its first half has not relaxed: ValueError."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    if t.ndim != 1 or t.shape != y.shape or t.size < 10:
+        raise ValueError(f"need two 1-D series of one length ≥ 10, got shapes {t.shape} and {y.shape}")
+    final = y[y.size // 2:].mean()
+    crossed = np.flatnonzero(np.sign(y - final) != np.sign(y[0] - final))
+    if crossed.size == 0 or crossed[0] >= y.size // 2:
+        raise ValueError(f"the series never reaches the mean of its second half ({final:.6g}) in its first half: "
+                         "not relaxed; run it longer")
+    i = int(crossed[0])
+    after = t[i] + 5 * integrated_autocorrelation_time(y[i:]) * (t[-1] - t[0]) / (t.size - 1)
+    return max(float(minimum), float(after))
