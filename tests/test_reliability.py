@@ -203,3 +203,7 @@ def test_plot_of_a_damaged_trajectory_is_bad_input(tmp_path, capsys):
     (out / io.TRAJECTORY).write_bytes((out / io.TRAJECTORY).read_bytes()[:100])
     assert main(["plot", str(out)]) == 2
     assert "trajectory.h5': cannot be read" in capsys.readouterr().err
+    good = tmp_path / "good"  # the damaged run as the reference of a good one is named as such
+    assert main(["run", str(TINY), "--out", str(good), "--quiet", "--set", "time.steps=10"]) == 0
+    assert main(["plot", str(good), "--reference", str(out)]) == 2
+    assert f"--reference {str(out / io.TRAJECTORY)!r}: cannot be read" in capsys.readouterr().err

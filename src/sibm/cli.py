@@ -297,13 +297,19 @@ def _rate_limit(est) -> str:
 
 
 def _plot(args):
+    from sibm import io
     from sibm.plots import plot_run, plot_sweep
     from sibm.sweep import is_sweep
 
     folder = Path(args.dir)
     reference = None if args.reference is None else Path(args.reference)
-    if reference is not None and not (reference / "trajectory.h5").exists():
-        raise ConfigError(f"--reference {str(reference)!r}: no trajectory.h5 there (give a run folder)")
+    if reference is not None:
+        if not (reference / "trajectory.h5").exists():
+            raise ConfigError(f"--reference {str(reference)!r}: no trajectory.h5 there (give a run folder)")
+        try:
+            io.read_trajectory(reference)
+        except OSError as error:
+            raise ConfigError(f"--reference {str(reference / 'trajectory.h5')!r}: cannot be read ({error})") from None
     if is_sweep(folder):
         if reference is not None:
             raise ConfigError(f"--reference: {str(folder)!r} is a sweep; a reference is drawn beside one vesicle run")
@@ -326,7 +332,7 @@ def _plot(args):
         try:
             paths = plot_run(run, reference)
         except OSError as error:  # h5py reports a damaged file as OSError
-            raise ConfigError(f"{str(run / 'trajectory.h5')!r} or the reference: cannot be read ({error})") from None
+            raise ConfigError(f"{str(run / 'trajectory.h5')!r}: cannot be read ({error})") from None
         except ValueError as error:
             raise ConfigError(str(error)) from None
         for path in paths:
