@@ -6,7 +6,7 @@ Run: ``python examples/fig56.py runs/reduced_np24:runs/reduced_np24_mc ... --out
 (seconds). Each argument is RUN or RUN:REFERENCE (a Monte Carlo run of the same config). τ_V = R²/(4σP) is the membrane-limited
 relaxation time; "τ with diffusion" the slowest mode when the solutes (D = k_BT/(6πμa)) must diffuse
 to follow the wall, with the wall offset 2c (`sibm.theory.osmotic_relaxation_time`). The equilibrium averages start where
-the radius first crosses the mean of its second half, plus one autocorrelation time, or at the
+the radius first crosses the mean of its second half, plus five autocorrelation times, or at the
 run's ``output.equilibration`` if that is later (`sibm.statistics.relaxed_after`); the
 reference's after its own ``output.equilibration``. τ is the exponential fit to V(t). Means ±
 autocorrelation-corrected SE; z = (R − R_ref)/combined SE.
@@ -58,10 +58,7 @@ def main():
             raise SystemExit(f"{run}: {error}") from None
         ours = equilibrium(run, after)
         R = mean_stderr(ours["radius"])
-        P = config.membrane.effective_permeability(n_v, R.mean)  # γ_k fixed on the initial mesh
-        tau_V = float(theory.volume_relaxation_time(R.mean, sigma, P))
-        D = theory.stokes_diffusivity(kT, config.fluid.mu, config.solutes.stokes_radius)
-        tau_D = theory.osmotic_relaxation_time(R.mean, sigma, P, D, 2 * config.c)
+        tau_V, tau_D = theory.vesicle_relaxation_times(config, n_v, R.mean)
         ref, z = "–", "–"
         if reference is not None:
             ref_series = equilibrium(reference, load_config(reference / io.CONFIG).output.equilibration)
@@ -70,7 +67,7 @@ def main():
         jump, density = mean_stderr(ours["pressure_jump"]), mean_stderr(kT * ours["solute_density"])
         print(f"| {n} | {series['radius'][0]:.1f} → {R.mean:.2f} ± {R.stderr:.2f} | {ref} | {z} | "
               f"{float(theory.equilibrium_radius(n, kT, sigma)):.2f} | {fit.tau:.3g} ± {fit.tau_stderr:.2g} | "
-              f"{tau_V:.3g} | {tau_D:.3g} | {after:.4g} | {jump.mean:.4g} ± {jump.stderr:.2g} | {density.mean:.4g} ± {density.stderr:.2g} | "
+              f"{tau_V:.3g} | {'–' if tau_D is None else f'{tau_D:.3g}'} | {after:.4g} | {jump.mean:.4g} ± {jump.stderr:.2g} | {density.mean:.4g} ± {density.stderr:.2g} | "
               f"{n * kT / (4 * np.pi / 3 * R.mean**3):.4g} |")
         for ax in axes[:, column]:
             ax.axvline(after, color="0.5", lw=0.6, ls="--")

@@ -194,3 +194,16 @@ def test_stokes_diffusivity_is_k_BT_times_the_solutes_slip_mobility():
     D = theory.stokes_diffusivity(KT, sim.config.fluid.mu, sim.config.solutes.stokes_radius)
     np.testing.assert_allclose(KT * mobility, D, rtol=1e-12)
     assert D == pytest.approx(0.2964, rel=1e-3)  # Table 2's μ, a = 1 nm, 311.16 K: nm² ns⁻¹
+
+
+def test_vesicle_relaxation_times_of_a_config():
+    """Both times at R from the config's own P(R), D and the wall offset 2c; none with diffusion
+    when R ≤ 2c (no ball left to the solutes)."""
+    config = parse_config(_with(permeability=2e-5))
+    R, n_v, c = 39.0, 162, config.c
+    P = 2e-5 * (R / 30.0) ** 2
+    D = theory.stokes_diffusivity(KT, config.fluid.mu, config.solutes.stokes_radius)
+    tau_V, tau_D = theory.vesicle_relaxation_times(config, n_v, R)
+    assert tau_V == pytest.approx(R**2 / (4 * config.membrane.sigma * P), rel=1e-12)
+    assert tau_D == pytest.approx(theory.osmotic_relaxation_time(R, config.membrane.sigma, P, D, 2 * c), rel=1e-12)
+    assert theory.vesicle_relaxation_times(config, n_v, 1.9 * c)[1] is None

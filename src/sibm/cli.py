@@ -247,13 +247,11 @@ def _check_vesicle(sim) -> bool:
                                         else theory.discrete_equilibrium_radius(cfg.solutes.count, n_v, kT, m.sigma))
     R_eq = None if R_hard is None else float(theory.offset_wall_radius(R_hard, 2 * cfg.c))
     if cfg.solutes.count and R_hard is not None:
-        P = m.effective_permeability(n_v, R_eq)
-        D = theory.stokes_diffusivity(kT, cfg.fluid.mu, cfg.solutes.stokes_radius)
-        print(f"membrane: volume relaxation time τ_V = R²/(4σP) ≈ {float(theory.volume_relaxation_time(R_eq, m.sigma, P)):.4g} "
-              f"ns, {theory.osmotic_relaxation_time(R_eq, m.sigma, P, D, 2 * cfg.c):.4g} ns with the solutes' diffusion "
-              f"(D = {D:.3g} nm² ns⁻¹, docs/theory.md), at the expected equilibrium R ≈ {R_eq:.4g} nm ({model} with the "
-              f"soft wall's offset 2c), where the slip velocity per pressure is P = {P:.4g} nm ns⁻¹ per amu nm⁻¹ ns⁻² "
-              "(γ_k fixed on the initial mesh)")
+        tau_V, tau_D = theory.vesicle_relaxation_times(cfg, n_v, R_eq)  # R_eq > 2c always
+        print(f"membrane: volume relaxation time τ_V = R²/(4σP) ≈ {tau_V:.4g} ns, {tau_D:.4g} ns with the solutes' "
+              f"diffusion (docs/theory.md), at the expected equilibrium R ≈ {R_eq:.4g} nm ({model} with the soft wall's "
+              f"offset 2c), where the slip velocity per pressure is P = {m.effective_permeability(n_v, R_eq):.4g} nm ns⁻¹ "
+              "per amu nm⁻¹ ns⁻² (γ_k fixed on the initial mesh)")
     if cfg.confinement.kind != "membrane":
         return True
     # the barrier on the initial mesh and on the mesh scaled to the expected equilibrium, R_hard moved

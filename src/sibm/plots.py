@@ -56,12 +56,8 @@ def draw_vesicle(a, b, config, series, n_vertices: int, reference=None):
         except RuntimeError as error:  # scipy's curve_fit: no convergence
             b.set_title(f"no relaxation fit: {error}", fontsize=8)
     if fit is not None:
-        R = float(np.cbrt(3 * fit.final / (4 * np.pi)))
-        P = config.membrane.effective_permeability(n_vertices, R)
-        D = theory.stokes_diffusivity(kT, config.fluid.mu, config.solutes.stokes_radius)
-        tau_V = float(theory.volume_relaxation_time(R, sigma, P))
-        coupled = ("" if 2 * config.c >= R else  # the wall offset 2c of the soft wall: only for R > 2c
-                   f", with the solutes' diffusion {theory.osmotic_relaxation_time(R, sigma, P, D, 2 * config.c):.3g} ns")
+        tau_V, tau_D = theory.vesicle_relaxation_times(config, n_vertices, float(np.cbrt(3 * fit.final / (4 * np.pi))))
+        coupled = "" if tau_D is None else f", with the solutes' diffusion {tau_D:.3g} ns"
         b.plot(t, fit.final + (fit.initial - fit.final) * np.exp(-(t - t[0]) / fit.tau), color="C1", lw=1)
         b.set_title(f"fit (orange): τ = {fit.tau:.3g} ± {fit.tau_stderr:.2g} ns;\ntheory: τ_V = R²/(4σP) = {tau_V:.3g} ns"
                     f"{coupled}", fontsize=8)

@@ -84,6 +84,13 @@ def compare(a, b) -> Comparison:
     return Comparison(ea, eb, float(z), two_sample_ks(a, b))
 
 
+def _paired(t, y):
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    if t.ndim != 1 or t.shape != y.shape or t.size < 10:
+        raise ValueError(f"need two 1-D series of one length ≥ 10, got shapes {t.shape} and {y.shape}")
+    return t, y
+
+
 class Relaxation(NamedTuple):
     tau: float  # relaxation time, in the unit of t
     tau_stderr: float
@@ -99,9 +106,7 @@ def exponential_relaxation(t, y) -> Relaxation:
     about n/τ_int independent residuals."""
     from scipy.optimize import curve_fit
 
-    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
-    if t.ndim != 1 or t.shape != y.shape or t.size < 10:
-        raise ValueError(f"need two 1-D series of one length ≥ 10, got shapes {t.shape} and {y.shape}")
+    t, y = _paired(t, y)
     s = t - t[0]
     tail = y[2 * y.size // 3:].mean()
     # first guess of τ: when the running offset from the tail's mean first falls below 1/e of its start
@@ -126,9 +131,7 @@ def relaxed_after(t, y, minimum: float = 0.0) -> float:
     mode whose relaxation and fluctuations share a time scale (a vesicle's volume): at the crossing the
     offset is about one fluctuation, and five times later e⁻⁵ of it. A run that does not cross it in
     its first half has not relaxed: ValueError."""
-    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
-    if t.ndim != 1 or t.shape != y.shape or t.size < 10:
-        raise ValueError(f"need two 1-D series of one length ≥ 10, got shapes {t.shape} and {y.shape}")
+    t, y = _paired(t, y)
     final = y[y.size // 2:].mean()
     crossed = np.flatnonzero(np.sign(y - final) != np.sign(y[0] - final))
     if crossed.size == 0 or crossed[0] >= y.size // 2:

@@ -124,6 +124,20 @@ def osmotic_relaxation_time(radius, sigma, permeability, diffusivity, wall_offse
     return rho**2 / (D * x**2)
 
 
+def vesicle_relaxation_times(config, n_vertices: int, radius: float):
+    """(τ_V, τ with the solutes' diffusion) of a run config's vesicle at radius R: P the slip per
+    pressure there (``MembraneConfig.effective_permeability``), D = :func:`stokes_diffusivity`, the
+    wall offset 2c (:func:`osmotic_relaxation_time`; None when R ≤ 2c, where the soft wall leaves the
+    solutes no ball)."""
+    m = config.membrane
+    P = m.effective_permeability(n_vertices, radius)
+    tau_V = float(volume_relaxation_time(radius, m.sigma, P))
+    if 2 * config.c >= radius:
+        return tau_V, None
+    D = stokes_diffusivity(config.kT, config.fluid.mu, config.solutes.stokes_radius)
+    return tau_V, osmotic_relaxation_time(radius, m.sigma, P, D, 2 * config.c)
+
+
 def excess_area_estimate(n_vertices, radius, kT, kappa_b, sigma):
     """ΔA/A ≈ (1/8π) Σ_{l=2}^{l_max} 2l k_BT / (κ_b l² + σR²) with l_max = ⌊√N_v⌋: the thermal
     excess area of a quasi-spherical membrane of N_v vertices (its modes l ≤ l_max), a crumpling
