@@ -1,6 +1,6 @@
 """The noise of one step in pieces: random bits from each of JAX's PRNG implementations, and the
-Box–Muller transform of :func:`sibm.grid.complex_normal` in float64 (as used) and float32 (a lead,
-not used), for the step's 4 N²(N/2 + 1) complex values; and NumPy's normals for the same
+Box–Muller transform of :func:`sibm.grid.complex_normal` in float64 with the tabulated phase (as
+used) and a plain float32 transform (a former lead, now slower), for the step's 4 N²(N/2 + 1) complex values; and NumPy's normals for the same
 count before and right after the JAX work (why benchmarks/bench_floor.py times its floors first).
 
 Run: ``python benchmarks/bench_noise.py`` (``--N 64 --repeat 15``). Median of ``--repeat`` calls

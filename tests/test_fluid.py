@@ -253,6 +253,20 @@ def test_zero_mode_gets_no_noise(one_step_samples):
     assert float(c.noise_velocity[0, 0, 0]) == 0.0 and float(c.noise_independent[0, 0, 0]) == 0.0
 
 
+def test_unit_phasor_is_cos_and_sin_to_round_off():
+    """The table-and-polynomial e^{iθ} against NumPy's cos and sin at θ = 2πb/2³², including the
+    table's knots and the ends of each interval."""
+    from sibm.grid import _unit_phasor
+
+    rng = np.random.default_rng(3)
+    edges = np.arange(256, dtype=np.uint64) << np.uint64(24)
+    b = np.concatenate([rng.integers(0, 2**32, 10**5, dtype=np.uint64), edges, edges + np.uint64(2**24 - 1)])
+    cos, sin = _unit_phasor(jnp.asarray(b))
+    theta = 2 * np.pi * b.astype(np.float64) / 2**32
+    assert np.max(np.abs(np.asarray(cos) - np.cos(theta))) < 1e-15
+    assert np.max(np.abs(np.asarray(sin) - np.sin(theta))) < 1e-15
+
+
 def test_complex_normal_moments():
     from sibm.grid import complex_normal
 

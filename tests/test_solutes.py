@@ -8,6 +8,7 @@ import pytest
 from sibm.mesh import icosphere, total_area
 from sibm.solutes import (
     CELL_AREA_FACTOR,
+    CELL_SLOT_COST,
     barrier_climbs,
     cell_overflow,
     make_cell_grid,
@@ -40,7 +41,7 @@ def test_cell_list_equals_all_pairs(center):
     """Including a vesicle straddling the periodic boundary in all three directions."""
     X, _ = _vesicle(center)
     P = _solutes_near(X, 60, seed=1)
-    cells = make_cell_grid(X, C, L)
+    cells = make_cell_grid(X, C, L, cost_rule=False)
     assert cells is not None and cells.cells_per_side == 16
     Xj, Pj = jnp.asarray(X), jnp.asarray(P)
     e_all = wall_energy_all_pairs(Xj, Pj, 3.0, C, L)
@@ -132,7 +133,20 @@ def test_cell_capacity_has_room_for_the_membrane_a_cell_can_hold():
     V, mesh = icosphere(2)
     X = 50.0 + 30.0 * V
     a_v = float(total_area(jnp.asarray(X), mesh)) / len(X)
-    plain = make_cell_grid(X, 6.25, 100.0)
-    sized = make_cell_grid(X, 6.25, 100.0, area_per_vertex=a_v)
+    plain = make_cell_grid(X, 6.25, 100.0, cost_rule=False)
+    sized = make_cell_grid(X, 6.25, 100.0, area_per_vertex=a_v, cost_rule=False)
     assert sized.capacity == max(plain.capacity, int(np.ceil(CELL_AREA_FACTOR * sized.width**2 / a_v)))
     assert sized.capacity > plain.capacity  # here the area bound is the larger
+
+
+def test_cell_list_only_where_its_slots_are_cheaper_than_all_pairs():
+    """The cost rule: all pairs (None) when CELL_SLOT_COST · 27 · capacity ≥ N_v, as for the
+    162-vertex reduced vesicle; the cell list for the 2562-vertex one."""
+    for level, R, L_box, cheaper in ((2, 40.0, 156.25, False), (4, 100.0, 500.0, True)):
+        V, mesh = icosphere(level)
+        X = L_box / 2 + R * V
+        a_v = float(total_area(jnp.asarray(X), mesh)) / len(X)
+        cells = make_cell_grid(X, 7.8125, L_box, area_per_vertex=a_v, cost_rule=False)
+        chosen = make_cell_grid(X, 7.8125, L_box, area_per_vertex=a_v)
+        assert (CELL_SLOT_COST * 27 * cells.capacity < len(X)) == cheaper
+        assert (chosen == cells) if cheaper else chosen is None

@@ -142,18 +142,36 @@ def inverse_s2(grid: Grid) -> np.ndarray:
     return out
 
 
+_PHASE_TABLE_BITS = 8
+_PHASE_TABLE = 2.0 * np.pi * np.arange(2**_PHASE_TABLE_BITS) / 2**_PHASE_TABLE_BITS
+
+
+def _unit_phasor(bits32):
+    """e^{iθ} at θ = 2π b/2³² for 32-bit integers b: the top 8 bits pick θ₀ from a table of exact
+    cos θ₀, sin θ₀, the low 24 bits give θ₁ < 2π/256, whose cos and sin are Taylor polynomials to
+    θ₁⁶ and θ₁⁷ (truncation below 3e-18), and e^{iθ} = e^{iθ₀}e^{iθ₁}. Equal to cos θ + i sin θ
+    to round-off and half the cost of XLA's float64 cos and sin on CPU (docs/performance.md)."""
+    coarse = (bits32 >> (32 - _PHASE_TABLE_BITS)).astype(jnp.int32)
+    fine = (bits32 & (2 ** (32 - _PHASE_TABLE_BITS) - 1)).astype(jnp.float64) * (2.0 * np.pi * 2.0**-32)
+    f2 = fine * fine
+    cos_fine = 1.0 + f2 * (-1 / 2 + f2 * (1 / 24 + f2 * (-1 / 720)))
+    sin_fine = fine * (1.0 + f2 * (-1 / 6 + f2 * (1 / 120 + f2 * (-1 / 5040))))
+    cos_coarse, sin_coarse = jnp.asarray(np.cos(_PHASE_TABLE))[coarse], jnp.asarray(np.sin(_PHASE_TABLE))[coarse]
+    return cos_coarse * cos_fine - sin_coarse * sin_fine, sin_coarse * cos_fine + cos_coarse * sin_fine
+
+
 def complex_normal(key, shape):
     """Complex Gaussians with independent real and imaginary parts of variance ½ (E|z|² = 1).
 
     Box–Muller from one 64-bit draw per value: the high 32 bits give |z|² = −ln u ~ Exp(1), the low
-    32 bits the phase. About 1.5× faster than ``jax.random.normal`` on CPU; the tail is cut at
-    |z|² = 32 ln 2 ≈ 22, a probability of 2e-10.
+    32 bits the phase (:func:`_unit_phasor`). About 2× faster than ``jax.random.normal`` on CPU;
+    the tail is cut at |z|² = 32 ln 2 ≈ 22, a probability of 2e-10.
     """
     bits = jax.random.bits(key, shape, dtype=jnp.uint64)
     u = ((bits >> 32).astype(jnp.float64) + 0.5) * 2.0**-32
-    phase = (bits & 0xFFFFFFFF).astype(jnp.float64) * (2.0 * np.pi * 2.0**-32)
     radius = jnp.sqrt(-jnp.log(u))
-    return jax.lax.complex(radius * jnp.cos(phase), radius * jnp.sin(phase))
+    cos, sin = _unit_phasor(bits & 0xFFFFFFFF)
+    return jax.lax.complex(radius * cos, radius * sin)
 
 
 def hermitian_white_noise(key, grid: Grid, leading_shape=()):

@@ -64,11 +64,18 @@ CELL_AREA_FACTOR = 4.0
 √2 w² (the cube's largest cross-section); the rest is room for curvature and roughness."""
 
 
-def make_cell_grid(X_membrane, c, L, margin: float = 2.0, area_per_vertex: float | None = None) -> CellGrid | None:
+CELL_SLOT_COST = 3.0
+"""Measured cost of one cell-list slot (a gathered vertex and its scattered force) in units of one
+pair of the dense all-pairs sum (``python benchmarks/bench_wall.py``, docs/performance.md)."""
+
+
+def make_cell_grid(X_membrane, c, L, margin: float = 2.0, area_per_vertex: float | None = None,
+                   cost_rule: bool = True) -> CellGrid | None:
     """Cells of width ≥ 2c with room for ``margin`` × the largest occupancy of ``X_membrane``,
     and, given the membrane's ``area_per_vertex``, for ``CELL_AREA_FACTOR`` w² of membrane (a few
-    vertices per cell can double by thermal motion alone); ``None`` when the box holds fewer than 3
-    cells per side (all pairs are then as cheap)."""
+    vertices per cell can double by thermal motion alone); ``None`` (all pairs) when the box holds
+    fewer than 3 cells per side or, with ``cost_rule``, when a solute's 27 · capacity slots cost
+    more than its N_v pairs at ``CELL_SLOT_COST`` pairs per slot."""
     n = int(math.floor(L / (2.0 * c)))
     if n < 3:
         return None
@@ -77,7 +84,10 @@ def make_cell_grid(X_membrane, c, L, margin: float = 2.0, area_per_vertex: float
     capacity = margin * max(1, counts.max())
     if area_per_vertex is not None:
         capacity = max(capacity, CELL_AREA_FACTOR * probe.width**2 / area_per_vertex)
-    return CellGrid(float(L), n, int(math.ceil(capacity)))
+    cells = CellGrid(float(L), n, int(math.ceil(capacity)))
+    if cost_rule and CELL_SLOT_COST * 27 * cells.capacity >= len(X_membrane):
+        return None
+    return cells
 
 
 def _cell_coordinates(X, cells: CellGrid):
@@ -98,14 +108,12 @@ class CellLookup(NamedTuple):
 
 
 def build_cells(X_membrane, cells: CellGrid) -> CellLookup:
-    """Sort the membrane vertices into cells: O(N_v log N_v)."""
+    """Sort the membrane vertices into cells: O(N_v log N_v + n³); the counts by a histogram and
+    the starts by their running sum (cheaper than two binary searches over all n³ cells)."""
     index = _cell_index(X_membrane, cells)
     order = jnp.argsort(index)
-    sorted_index = index[order]
-    all_cells = jnp.arange(cells.cells_per_side**3)
-    start = jnp.searchsorted(sorted_index, all_cells, side="left")
-    end = jnp.searchsorted(sorted_index, all_cells, side="right")
-    return CellLookup(order, start, end - start)
+    count = jnp.bincount(index, length=cells.cells_per_side**3)
+    return CellLookup(order, jnp.cumsum(count) - count, count)
 
 
 def cell_overflow(X_membrane, cells: CellGrid):
