@@ -3,7 +3,8 @@
 solutes, on the cell grid that :func:`sibm.solutes.make_cell_grid` would choose without its cost
 rule, and the measured ratio of a cell slot's cost to a pair's, which that rule uses.
 
-Run: ``python benchmarks/bench_wall.py`` (``--repeat 7``). The vesicle has radius R in a box of
+Run: ``python benchmarks/bench_wall.py`` (``--repeat 7``; ``--split`` adds the cell list's energy alone
+and its gradients with respect to the vertices and to the solutes). The vesicle has radius R in a box of
 L = 5R with Table 2's c = 7.8125 nm; solutes lie in the wall's shell (|r − R| < 2c), where the
 step spends its time when they press on the membrane (every slot is evaluated wherever they are).
 """
@@ -39,6 +40,7 @@ def case(subdivisions: int, n_solutes: int, radius: float, seed: int = 0):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=7)
+    parser.add_argument("--split", action="store_true", help="the cell list's energy and its two gradients apart")
     args = parser.parse_args()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs")
     print(f"{'vertices':>8s} {'solutes':>7s} {'R':>6s} {'cap':>4s} {'all pairs':>10s} {'cells':>8s} "
@@ -56,6 +58,11 @@ def main():
             ratios.append(per_slot_over_pair)
             print(f"{len(X):8d} {n_solutes:7d} {radius:6.0f} {cells.capacity:4d} {t_all:10.3f} {t_cells:8.3f} "
                   f"{t_cells / t_all:9.2f} {per_slot_over_pair:14.2f}")
+            if args.split:
+                energy = lambda x, p: wall_energy_cells(x, p, 1.0, C, cells)  # noqa: E731
+                parts = {"energy": jax.jit(energy), "−∇ vertices": jax.jit(jax.grad(energy, argnums=0)),
+                         "−∇ solutes": jax.jit(jax.grad(energy, argnums=1))}
+                print("    cells: " + ", ".join(f"{k} {timed(f, X, P, repeat=args.repeat):.3f}" for k, f in parts.items()))
     print(f"slot/pair cost: median {np.median(ratios):.2f}, range {min(ratios):.2f}–{max(ratios):.2f}")
 
 
