@@ -32,7 +32,7 @@ def main():
         print(f"  {part:36s} {ms:8.3f}")
     for term in system.terms:
         gradient = jax.jit(jax.grad(lambda x, term=term: term(system.split(x), 0.0)))
-        print(f"  −∇ energy_{term.name:25s} {timed(gradient, X, repeat=args.repeat):8.3f}")
+        print(f"  ∇ energy_{term.name:26s} {timed(gradient, X, repeat=args.repeat):8.3f}")
 
 
 if __name__ == "__main__":

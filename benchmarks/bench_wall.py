@@ -1,7 +1,7 @@
 """The solute–membrane interaction (3.9) by the cell list against all pairs: ms of its gradient
-(energy and forces, as the step needs them) for vesicles of 162–10242 vertices and 100–1000
+(the forces, as the step needs them) for vesicles of 162–10242 vertices and 100–1000
 solutes, on the cell grid that :func:`sibm.solutes.make_cell_grid` would choose without its cost
-rule, and the measured ratio of a cell slot's cost to a pair's, which that rule uses.
+rule, and the measured ratio of a cell slot's cost to a pair's, which bounds that rule's threshold.
 
 Run: ``python benchmarks/bench_wall.py`` (``--repeat 7``; ``--split`` adds the cell list's energy alone
 and its gradients with respect to the vertices and to the solutes). The vesicle has radius R in a box of

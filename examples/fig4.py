@@ -6,7 +6,7 @@ out by a wall of effective thickness d (R(R − d) = R₀², docs/theory.md), an
 Run: ``python examples/fig4.py runs/table1_np50_mc runs/table1_np100_mc ... --wall-offset 15.0
 --out fig4.png`` (seconds). Each run's mean radius (enclosed volume) and its SE are taken after
 the run's ``output.equilibration`` (Monte Carlo) or, for a dynamic run, after its volume has relaxed
-(`sibm.statistics.relaxed_after`, as examples/fig56.py).
+(`sibm.io.equilibration_time`, as examples/fig56.py and fig8.py).
 """
 
 import argparse
@@ -16,7 +16,7 @@ import numpy as np
 
 from sibm import io, theory, units
 from sibm.config import load_config
-from sibm.statistics import mean_stderr, relaxed_after
+from sibm.statistics import mean_stderr
 
 PAPER_TABLE_1 = {50: 70.7333, 100: 99.1332, 200: 137.8191, 300: 169.8998}  # N_p: R_simulation (nm)
 
@@ -40,13 +40,11 @@ def main():
         if sigma is not None and (config.membrane.sigma, config.kT) != (sigma, kT):
             raise SystemExit(f"{folder}: σ or T differs from the other runs; one curve needs one σ and T")
         sigma, kT = config.membrane.sigma, config.kT
-        series = io.read_trajectory(folder)[0]
-        after = config.output.equilibration  # a dynamic run: after its volume has relaxed (relaxed_after)
-        if config.time.scheme != "mc":
-            try:
-                after = relaxed_after(series["time"], series["radius"], after)
-            except ValueError as error:
-                raise SystemExit(f"{folder}: {error}") from None
+        series = io.read_series(folder)
+        try:
+            after = io.equilibration_time(config, series)
+        except ValueError as error:
+            raise SystemExit(f"{folder}: {error}") from None
         radius = io.equilibrated_series(series, after)["radius"]
         points.append((config.solutes.count, mean_stderr(radius), config.time.scheme))
     points.sort(key=lambda p: p[0])

@@ -7,7 +7,7 @@ Run: ``python examples/fig56.py runs/reduced_np24:runs/reduced_np24_mc ... --out
 relaxation time; "τ with diffusion" the slowest mode when the solutes (D = k_BT/(6πμa)) must diffuse
 to follow the wall, with the wall offset 2c (`sibm.theory.osmotic_relaxation_time`). The equilibrium averages start where
 the radius first crosses the mean of its second half, plus five autocorrelation times, or at the
-run's ``output.equilibration`` if that is later (`sibm.statistics.relaxed_after`); the
+run's ``output.equilibration`` if that is later (`sibm.io.equilibration_time`); the
 reference's after its own ``output.equilibration``. τ is the exponential fit to V(t). Means ±
 autocorrelation-corrected SE; z = (R − R_ref)/combined SE.
 """
@@ -20,12 +20,12 @@ import numpy as np
 from sibm import io, theory
 from sibm.config import load_config
 from sibm.plots import draw_vesicle
-from sibm.statistics import compare, mean_stderr, relaxed_after
+from sibm.statistics import compare, mean_stderr
 
 
 def equilibrium(folder: Path, after: float) -> dict:
     """Equilibrated series of a run folder after ``after`` ns."""
-    return io.equilibrated_series(io.read_trajectory(folder)[0], after)
+    return io.equilibrated_series(io.read_series(folder), after)
 
 
 def main():
@@ -53,10 +53,10 @@ def main():
         if fit is None:
             raise SystemExit(f"{run}: no volume relaxation could be fitted")
         try:
-            after = relaxed_after(series["time"], series["radius"], config.output.equilibration)
+            after = io.equilibration_time(config, series)
         except ValueError as error:
             raise SystemExit(f"{run}: {error}") from None
-        ours = equilibrium(run, after)
+        ours = io.equilibrated_series(series, after)
         R = mean_stderr(ours["radius"])
         tau_V, tau_D = theory.vesicle_relaxation_times(config, n_v, R.mean)
         ref, z = "–", "–"

@@ -262,7 +262,7 @@ def test_unit_phasor_is_cos_and_sin_to_round_off():
     edges = np.arange(256, dtype=np.uint64) << np.uint64(24)
     b = np.concatenate([rng.integers(0, 2**32, 10**5, dtype=np.uint64), edges, edges + np.uint64(2**24 - 1)])
     cos, sin = _unit_phasor(jnp.asarray(b))
-    theta = 2 * np.pi * b.astype(np.float64) / 2**32
+    theta = 2 * np.pi * b.astype(np.longdouble) / 2**32  # the reference in extended precision
     assert np.max(np.abs(np.asarray(cos) - np.cos(theta))) < 1e-15
     assert np.max(np.abs(np.asarray(sin) - np.sin(theta))) < 1e-15
 

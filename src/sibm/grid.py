@@ -147,10 +147,11 @@ _PHASE_TABLE = 2.0 * np.pi * np.arange(2**_PHASE_TABLE_BITS) / 2**_PHASE_TABLE_B
 
 
 def _unit_phasor(bits32):
-    """e^{iθ} at θ = 2π b/2³² for 32-bit integers b: the top 8 bits pick θ₀ from a table of exact
-    cos θ₀, sin θ₀, the low 24 bits give θ₁ < 2π/256, whose cos and sin are Taylor polynomials to
-    θ₁⁶ and θ₁⁷ (truncation below 3e-18), and e^{iθ} = e^{iθ₀}e^{iθ₁}. Equal to cos θ + i sin θ
-    to round-off and half the cost of XLA's float64 cos and sin on CPU (docs/performance.md)."""
+    """(cos θ, sin θ) at θ = 2π b/2³² for integers 0 ≤ b < 2³² (higher bits are an error the
+    caller must mask): the top 8 bits pick θ₀ from a table of exact cos θ₀, sin θ₀, the low 24 bits
+    give θ₁ < 2π/256, whose cos and sin are Taylor polynomials to θ₁⁶ and θ₁⁷ (truncation below
+    4e-18), and e^{iθ} = e^{iθ₀}e^{iθ₁}. Equal to cos θ + i sin θ to round-off; XLA's float64 cos
+    and sin were half the cost of :func:`complex_normal` on CPU (docs/performance.md)."""
     coarse = (bits32 >> (32 - _PHASE_TABLE_BITS)).astype(jnp.int32)
     fine = (bits32 & (2 ** (32 - _PHASE_TABLE_BITS) - 1)).astype(jnp.float64) * (2.0 * np.pi * 2.0**-32)
     f2 = fine * fine

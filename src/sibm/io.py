@@ -22,7 +22,7 @@ import h5py
 import numpy as np
 
 from sibm.config import ConfigError
-from sibm.statistics import mean_stderr
+from sibm.statistics import mean_stderr, relaxed_after
 
 TRAJECTORY = "trajectory.h5"
 XDMF = "trajectory.xdmf"
@@ -92,6 +92,12 @@ def trajectory_lengths(folder: Path):
         series = min((d.shape[0] for d in f["series"].values()), default=0)
         snapshots = min((d.shape[0] for d in f["snapshots"].values()), default=0)
     return series, snapshots
+
+
+def read_series(folder: Path) -> dict:
+    """The time series of a run folder's trajectory as a dict of NumPy arrays (no snapshots)."""
+    with h5py.File(Path(folder) / TRAJECTORY, "r") as f:
+        return {k: v[()] for k, v in f["series"].items()}
 
 
 def read_trajectory(folder: Path):
@@ -265,6 +271,16 @@ def equilibrated_series(series: dict, equilibration_ns: float) -> dict:
     series time, step and status left out)."""
     keep = series["time"] >= equilibration_ns
     return {name: values[keep] for name, values in series.items() if name not in ("time", "step", "status")}
+
+
+def equilibration_time(config, series: dict) -> float:
+    """When a vesicle run's averages start (docs/validation/table1.md): a Monte Carlo run's
+    ``output.equilibration``; for a dynamic run, where its radius has relaxed
+    (:func:`sibm.statistics.relaxed_after`), at least ``output.equilibration``. ValueError when a
+    dynamic run has not relaxed."""
+    if config.time.scheme == "mc":
+        return config.output.equilibration
+    return relaxed_after(series["time"], series["radius"], config.output.equilibration)
 
 
 def write_summary(folder: Path, series: dict, equilibration_ns: float, extra: dict):

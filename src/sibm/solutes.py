@@ -65,8 +65,11 @@ CELL_AREA_FACTOR = 4.0
 
 
 CELL_SLOT_COST = 3.0
-"""Measured cost of one cell-list slot (a gathered vertex and its scattered force) in units of one
-pair of the dense all-pairs sum (``python benchmarks/bench_wall.py``, docs/performance.md)."""
+"""The threshold of the cost rule: one cell-list slot (a gathered vertex and its scattered force)
+counted as this many pairs of the dense all-pairs sum. ``python benchmarks/bench_wall.py`` measures
+0.6–4 (docs/performance.md); 3 picks the faster method in every measured case (162–10242 vertices,
+100–1000 solutes). The rule ignores N_p and the per-step sort, which favour all pairs below ~100
+solutes on large meshes (not measured)."""
 
 
 def make_cell_grid(X_membrane, c, L, margin: float = 2.0, area_per_vertex: float | None = None,
@@ -126,7 +129,7 @@ _NEIGHBOUR_OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1)
 
 def wall_energy_cells(X_membrane, X_solutes, strength, c, cells: CellGrid):
     """The same energy as :func:`wall_energy_all_pairs`, visiting for each solute only the vertices
-    in its own and the 26 neighbouring cells: O(N_p · 27 · capacity + N_v log N_v)."""
+    in its own and the 26 neighbouring cells: O(N_p · 27 · capacity + N_v log N_v + n³)."""
     lookup = build_cells(X_membrane, cells)
     n = cells.cells_per_side
     home = _cell_coordinates(X_solutes, cells)  # (N_p, 3)

@@ -39,7 +39,7 @@ class Context(NamedTuple):
     mesh: Optional[Mesh]
     reference: Optional[Reference]  # the initial configuration as the stress-free one
     center: np.ndarray  # (3,) the box centre
-    cells: Optional[CellGrid]  # the cell list of Θ, when the box is large enough for one
+    cells: Optional[CellGrid]  # the cell list of Θ, when the box has room for one and it is cheaper than all pairs
 
 
 class TermSpec(NamedTuple):
