@@ -119,3 +119,25 @@ def test_relaxed_after_leaves_no_measurable_transient():
     assert relaxed_after(t, y, minimum=5000.0) == 5000.0
     with pytest.raises(ValueError, match="not relaxed"):
         relaxed_after(t, 10 * np.exp(-t / 1e5))
+
+
+def test_equilibration_time_is_the_configs_for_monte_carlo_and_the_relaxation_for_dynamics():
+    """sibm.io.equilibration_time: Monte Carlo averages after output.equilibration whatever the
+    series does; a dynamic run after relaxed_after of its radius, at least output.equilibration."""
+    from sibm.config import parse_config
+    from sibm.io import equilibration_time
+    from sibm.statistics import relaxed_after
+
+    n, tau = 4000, 50.0
+    phi = np.exp(-1 / tau)
+    t = np.arange(n, dtype=float)
+    series = {"time": t, "radius": 40 + _ar1(phi, n, 7) * np.sqrt(1 - phi**2) + 30 * phi**t}
+    config = lambda scheme, after: parse_config({"time": {"scheme": scheme, "steps": n},  # noqa: E731
+                                                 "output": {"equilibration": after}})
+    assert equilibration_time(config("mc", 100.0), series) == 100.0
+    relaxed = relaxed_after(t, series["radius"])
+    assert 100.0 < relaxed < n / 2
+    assert equilibration_time(config("explicit", 100.0), series) == relaxed
+    assert equilibration_time(config("explicit", 3000.0), series) == 3000.0
+    with pytest.raises(ValueError, match="not relaxed"):
+        equilibration_time(config("explicit", 0.0), {"time": t, "radius": 10 * np.exp(-t / 1e5)})
