@@ -141,3 +141,25 @@ def test_equilibration_time_is_the_configs_for_monte_carlo_and_the_relaxation_fo
     assert equilibration_time(config("explicit", 3000.0), series) == 3000.0
     with pytest.raises(ValueError, match="not relaxed"):
         equilibration_time(config("explicit", 0.0), {"time": t, "radius": 10 * np.exp(-t / 1e5)})
+
+
+def test_relaxation_stderr_is_the_spread_of_the_means_of_short_series():
+    """AR(1) series of 10 τ (φ = e^{−1/τ}): the formula matches the spread of the means over 300
+    series (within 4 SE of that spread), while mean_stderr's autocorrelation estimate from series so
+    short comes out low on average."""
+    from sibm.statistics import relaxation_stderr
+
+    tau, n = 100.0, 1000
+    phi = np.exp(-1 / tau)
+    means, formula, estimated = [], [], []
+    for k in range(300):
+        y = _ar1(phi, n, 900 + k)
+        means.append(y.mean())
+        formula.append(relaxation_stderr(y, tau, 1.0))
+        estimated.append(mean_stderr(y).stderr)
+    spread = np.std(means, ddof=1)
+    spread_se = spread / np.sqrt(2 * (len(means) - 1))
+    assert abs(np.sqrt(np.mean(np.square(formula))) - spread) < 4 * spread_se
+    assert np.sqrt(np.mean(np.square(estimated))) < spread - 4 * spread_se
+    with pytest.raises(ValueError):
+        relaxation_stderr(means, 0.0, 1.0)

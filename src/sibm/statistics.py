@@ -46,6 +46,22 @@ def mean_stderr(x) -> SeriesEstimate:
 
 
 
+def relaxation_stderr(x, tau: float, interval: float) -> float:
+    """Standard error of the mean of ``x`` (samples ``interval`` apart) if its autocorrelation is
+    e^{−t/τ}: √(Var (1 + φ)/((1 − φ) n)) with φ = e^{−interval/τ}, exact for an Ornstein–Uhlenbeck
+    mode sampled at that interval. With τ the measured relaxation time of the same observable
+    (Onsager's regression: a small perturbation decays as the equilibrium fluctuations do) it does
+    not need the series to be long against τ, which the autocorrelation estimate of
+    :func:`mean_stderr` does (it comes out low when the series spans few τ)."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 1 or x.size < 2:
+        raise ValueError(f"need a 1-D series of at least 2 values, got shape {x.shape}")
+    if not (tau > 0 and interval > 0):
+        raise ValueError(f"tau = {tau!r}, interval = {interval!r}: must be positive")
+    phi = np.exp(-interval / tau)
+    return float(np.sqrt(x.var() * (1 + phi) / ((1 - phi) * x.size)))
+
+
 class TwoSampleTest(NamedTuple):
     statistic: float  # Kolmogorov–Smirnov D = sup |F_a − F_b|
     p_value: float  # from the effective sample sizes n/τ_int
