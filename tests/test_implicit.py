@@ -151,7 +151,7 @@ def test_automatic_slip_substeps_are_the_fewest_that_meet_the_noise_bound():
     assert worst / np.sqrt(n) <= SLIP_NOISE_FRACTION < worst / np.sqrt(n - 1)
 
 
-@pytest.mark.parametrize("slip", ["isotropic", "normal"])
+@pytest.mark.parametrize("slip", [pytest.param("isotropic", marks=pytest.mark.slow), "normal"])  # isotropic: ~50 s
 def test_divergence_correction_is_the_divergence_of_the_effective_mobility(slip):
     """The random finite difference of ImplicitStepper.slip_divergence against k_BT δt ∇·M_eff
     from the dense M_eff(X) = (I + ½δtΥ⁻¹H(X))⁻¹δtΥ⁻¹ differentiated by jax, on a rough 12-vertex
