@@ -13,6 +13,7 @@ with it, σ_kĜ_k of (3.53) and c₂Ĝ_k of (3.58) are the same expression on an
 ``docs/fluid.md``). The Gaussian in the c₂ term is drawn independently of the one in Ξ̂.
 """
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -129,12 +130,13 @@ def draw_noise(coeffs: FluidCoefficients, key, grid: Grid):
     )
 
 
+@partial(jax.jit, static_argnames=("grid",))
 def equilibrium_velocity(coeffs: FluidCoefficients, key, grid: Grid, rho: float, kT: float):
     """A draw of û from the stationary law of (3.50) with no force: divergence-free, Gaussian,
     ⟨|û_k|²⟩ = 2k_BT/(ρL³) off 𝒦 and 3k_BT/(ρL³) on 𝒦 (4.6), and û₀ = 0. Starting here skips
     the equilibration of the fluid."""
     w = divergence_free_white_noise(key, grid, coeffs.noise_basis)
-    return (np.sqrt(kT / (rho * grid.volume)) * w).at[:, 0, 0, 0].set(0.0)
+    return (jnp.sqrt(kT / (rho * grid.volume)) * w).at[:, 0, 0, 0].set(0.0)
 
 
 def fluid_step(coeffs: FluidCoefficients, u_hat, f_hat, noise=None):

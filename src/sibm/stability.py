@@ -41,18 +41,23 @@ class StabilityEstimate(NamedTuple):
     dt_max: float  # largest stable Δt, 2/μ_max(Δt_max)
 
 
+@jax.jit
+def _step_jvp(deterministic, primals, tangents):
+    """∂S(primals)·tangents for the deterministic step S: (û, X) ↦ (û′, X′) of ``deterministic``;
+    one compiled program for every Δt (Δt is a leaf of the stepper)."""
+    def S(u_hat, X):
+        s = deterministic.step(deterministic.init(X, u_hat), jax.random.key(0))
+        return s.u_hat, s.X
+
+    return jax.jvp(S, primals, tangents)[1]
+
+
 def _linearized_step(stepper, dt: float, X):
     """The linearization at (û = 0, X) of the deterministic step of ``stepper``'s scheme at ``dt``."""
     deterministic = make_stepper(replace(stepper.fluid, thermal=False), stepper.system, dt, stepper.scheme)
     u0 = jnp.zeros((3,) + stepper.fluid.grid.spectral_shape, dtype=jnp.complex128)
-    key = jax.random.key(0)
-
-    def S(u_hat, X):
-        s = deterministic.step(deterministic.init(X, u_hat), key)
-        return s.u_hat, s.X
-
-    _, jvp = jax.linearize(S, u0, jnp.asarray(X))
-    return jax.jit(lambda v: jvp(*v)), (u0, jnp.asarray(X))
+    primals = (u0, jnp.asarray(X))
+    return (lambda v: _step_jvp(deterministic, primals, tuple(v))), primals
 
 
 def _norm(v):
@@ -94,7 +99,7 @@ def estimate_stability(stepper, X, iterations: int = 150, tolerance: float = 1e-
             (dX,) = v
             return (dX - J_try((jnp.zeros_like(u0), dX))[1],)
 
-        displaced = _power_iteration(jax.jit(displacement), (start_X,), iterations)
+        displaced = _power_iteration(displacement, (start_X,), iterations)
         if not displaced > 1e-12:  # no restoring force here (free solutes): the structure sets no limit
             return StabilityEstimate(float(dt0), radius, bool(radius <= 1.0 + tolerance), 0.0, np.inf)
         rate = displaced / dt_max
