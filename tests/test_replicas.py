@@ -63,7 +63,7 @@ def test_a_batch_resumes_bit_for_bit(tmp_path):
         _assert_same_run(runfolder.replica_folder(full, k), runfolder.replica_folder(cut, k))
 
 
-def test_a_replica_that_diverges_stops_alone(tmp_path, monkeypatch):
+def test_a_replica_that_diverges_stops_alone(tmp_path, monkeypatch, capsys):
     """A guard that fails at steps 20–40 where the first solute starts farthest in x: that
     replica is written as a diverged run (last_good.npz, its checkpoint before the failure) while
     the other two run to the end, and the ensemble leaves it out; resumed and extended, the batch
@@ -91,6 +91,11 @@ def test_a_replica_that_diverges_stops_alone(tmp_path, monkeypatch):
     steps = [int(io.load_checkpoint(runfolder.replica_folder(out, k))["step"]) for k in range(3)]
     assert steps == [10 if o == "diverged" else 60 for o in expected]
     assert json.loads((out / io.ENSEMBLE).read_text())["replicas"]["outcomes"] == expected
+    capsys.readouterr()
+    assert main(["status", str(out), "--json"]) == 0  # one row per replica
+    rows = json.loads(capsys.readouterr().out)["runs"]
+    assert [(r["name"], r["state"], r["checkpoint_step"]) for r in rows] == [
+        (f"replica_{k:03d}", o, 10 if o == "diverged" else 60) for k, o in enumerate(expected)]
 
 
 def test_a_batch_refuses_a_changed_replica_count_or_physics(tmp_path):

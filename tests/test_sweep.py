@@ -3,6 +3,7 @@
 interrupted ones resumed bit for bit); bad input refused before anything runs; results and plot."""
 
 import json
+import os
 import shutil
 import threading
 from pathlib import Path
@@ -90,6 +91,7 @@ def test_sweep_runs_each_point_as_sibm_run_and_continues_where_it_stopped(tmp_pa
     shutil.rmtree(out / "runs" / names[3])
     done_before = (out / "runs" / names[0] / io.TRAJECTORY).stat().st_mtime_ns
     assert sweep.point_state(out / "runs" / names[1]) == "unfinished"
+    _assert_status(out, names, capsys)
     capsys.readouterr()
     assert main(["resume", str(out), "--workers", "2"]) == 0
     assert "4 points, 2 ended before, 2 to run" in capsys.readouterr().err
@@ -104,6 +106,42 @@ def test_sweep_runs_each_point_as_sibm_run_and_continues_where_it_stopped(tmp_pa
     assert "holds a different sweep" in capsys.readouterr().err
     assert main(["plot", str(out)]) == 0
     assert (out / "sweep.png").stat().st_size > 0
+
+
+def _status(folder, capsys) -> dict:
+    capsys.readouterr()
+    assert main(["status", str(folder), "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def _assert_status(out, names, capsys):
+    """`sibm status` of the stopped sweep: point 1 unfinished at its older checkpoint, point 3 new
+    with the planned steps; a point whose lock is held is running, with the holder's PID, and its
+    rate comes from its two checkpoints only when both were written after the lock was taken."""
+    steps = load_config(out / "runs" / names[0] / io.CONFIG).time.steps
+    ck1 = int(io.load_checkpoint(out / "runs" / names[1])["step"])
+    assert 0 < ck1 < steps
+    runs = {r["name"]: r for r in _status(out, capsys)["runs"]}
+    assert [runs[n]["state"] for n in names] == ["done", "unfinished", "done", "new"]
+    assert runs[names[1]]["checkpoint_step"] == ck1 and runs[names[1]]["step"] == steps  # its records ran ahead
+    assert runs[names[3]]["steps"] == steps and runs[names[3]]["step"] == 0
+    point = out / "runs" / names[0]
+    with io.FolderLock(point):
+        row = _status(point, capsys)["runs"][0]
+        assert row["state"] == "running" and row["pid"] == str(os.getpid()) and row["steps_per_s"] is None
+        previous = int(np.load(point / io.CHECKPOINT_PREVIOUS)["step"])
+        later = (point / io.LOCK).stat().st_mtime + 1.0
+        os.utime(point / io.CHECKPOINT_PREVIOUS, (later, later))
+        os.utime(point / io.CHECKPOINT, (later + 10.0, later + 10.0))
+        status = _status(point, capsys)
+        assert status["runs"][0]["steps_per_s"] == pytest.approx((steps - previous) / 10.0)
+        assert status["fraction_done"] == 1.0
+        assert main(["status", str(out)]) == 0
+        text = capsys.readouterr().out
+        assert text.startswith(f"{out}: 4 runs: 1 running, 1 unfinished, 1 done, 1 new; 75.0 % of all steps")
+        assert f"running (PID {os.getpid()})" in text and "steps/s, about 0 s left" in text
+    assert main(["status", str(out / "runs")]) == 2
+    assert "not a run, batch or sweep folder" in capsys.readouterr().err
 
 
 def test_bad_sweeps_are_refused_before_anything_runs(tmp_path, capsys):

@@ -42,6 +42,66 @@ def _resume(args):
     return EXIT_CODES[runfolder.resume(Path(args.dir), args.steps, quiet=args.quiet).value]
 
 
+def _status(args):
+    """Where a run, a batch or a sweep stands: each run folder's state, step and simulated time."""
+    import json
+    import tomllib
+
+    from sibm import io, sweep
+    from sibm.config import apply_overrides
+    from sibm.runfolder import replica_folders
+
+    folder = Path(args.dir)
+    if sweep.is_sweep(folder):
+        spec = sweep.read_spec(folder)
+        base = tomllib.loads(spec["config"])
+        runs = [(p["name"], folder / sweep.RUNS / p["name"],
+                 int(apply_overrides(base, p["overrides"])["time"]["steps"])) for p in spec["points"]]
+    elif (folder / io.CONFIG).exists():
+        runs = [(run.name, run, None) for run in replica_folders(folder) or [folder]]
+    else:
+        raise io.FolderError(f"{str(folder)!r}: not a run, batch or sweep folder (no config.toml or sweep.json)")
+    rows = []
+    for name, run, planned in runs:
+        st = io.run_state(run)
+        steps = st.steps or planned or 0
+        at = max(st.step, st.recorded_step or 0)
+        rows.append({"name": name, "state": "running" if st.holder else st.state, "pid": st.holder,
+                     "step": at, "checkpoint_step": st.step, "steps": steps, "time": at * st.dt,
+                     "total_time": steps * st.dt, "idle_s": st.idle_s, "steps_per_s": st.rate})
+    total = sum(r["steps"] for r in rows)
+    fraction = sum(min(r["step"], r["steps"]) for r in rows) / total if total else 0.0
+    left = sum(max(r["steps"] - r["step"], 0) for r in rows if r["state"] not in ("done", "diverged"))
+    rate = sum(r["steps_per_s"] or 0.0 for r in rows)
+    if args.json:
+        print(json.dumps({"folder": str(folder), "fraction_done": fraction, "runs": rows}, indent=2))
+        return EXIT_OK
+    counts = {}
+    for r in rows:
+        counts[r["state"]] = counts.get(r["state"], 0) + 1
+    print(f"{folder}: {len(rows)} run{'s' if len(rows) > 1 else ''}: "
+          + ", ".join(f"{n} {state}" for state, n in counts.items()) + f"; {100 * fraction:.1f} % of all steps"
+          + (f", about {_duration(left / rate)} left at the running runs' rate" if rate else ""))
+    width = max(len(r["name"]) for r in rows)
+    for r in rows:
+        state = f"running (PID {r['pid']})" if r["pid"] else r["state"]
+        line = f"  {r['name']:<{width}}  {state:<20}"
+        if r["state"] != "new":
+            line += (f"  step {r['step']} of {r['steps']} ({100 * r['step'] / max(r['steps'], 1):.1f} %), "
+                     f"{r['time']:g} of {r['total_time']:g} ns; checkpoint at step {r['checkpoint_step']}; "
+                     f"last written {_duration(r['idle_s'])} ago")
+        if r["steps_per_s"]:
+            line += f"; {r['steps_per_s']:.3g} steps/s, about {_duration((r['steps'] - r['step']) / r['steps_per_s'])} left"
+        print(line.rstrip())
+    return EXIT_OK
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.0f} min" if seconds < 7200 else f"{seconds / 3600:.1f} h"
+
+
 def _seeds(text: Optional[str], seed: int) -> list[int]:
     """``--seeds N``: the config's seed and the N − 1 after it; ``--seeds a,b,c``: those."""
     if text is None:
@@ -318,13 +378,9 @@ def _plot(args):
         for path in paths:
             print(f"wrote {path}")
         return EXIT_OK
-    from sibm.runfolder import replica_folder
+    from sibm.runfolder import replica_folders
 
-    replicas = []
-    if not (folder / "trajectory.h5").exists() and (folder / "config.toml").exists():
-        count = load_config(folder / "config.toml").run.replicas
-        replicas = [replica_folder(folder, k) for k in range(count)] if count > 1 else []
-    for run in replicas or [folder]:  # a batch: each replica's figures in its folder
+    for run in replica_folders(folder) or [folder]:  # a batch: each replica's figures in its folder
         if not (run / "trajectory.h5").exists():
             raise ConfigError(f"{str(run)!r}: no trajectory.h5 to plot")
         try:
@@ -513,6 +569,10 @@ def parser():
     common(q, config=False)
     cluster_options(q)
     q.set_defaults(func=_resume)
+    q = sub.add_parser("status", help="where a run, a batch or a sweep stands (read only; a running one may be inspected)")
+    q.add_argument("dir", help="run folder, batch folder or sweep folder")
+    q.add_argument("--json", action="store_true", help="print one JSON object (fraction_done and one entry per run)")
+    q.set_defaults(func=_status)
     q = sub.add_parser("sweep", help="one run per value of the varied keys (and per seed), on Dask (docs/sweep.md)")
     common(q)
     q.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...", help="values of a config key")

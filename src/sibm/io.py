@@ -15,8 +15,11 @@ import fcntl
 import hashlib
 import json
 import os
+import time
+import tomllib
 import zipfile
 from pathlib import Path
+from typing import NamedTuple, Optional
 
 import h5py
 import numpy as np
@@ -204,6 +207,73 @@ class FolderLock:
 
     def __exit__(self, *exc):
         self.file.close()
+
+
+def lock_holder(folder: Path) -> Optional[str]:
+    """The PID that the sibm process holding ``folder``'s lock wrote (a run in progress there), or
+    None when no process holds it. Takes the lock only for an instant, shared, and writes nothing."""
+    try:
+        f = open(Path(folder) / LOCK)
+    except FileNotFoundError:
+        return None
+    with f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return f.read().strip() or "unknown"
+        fcntl.flock(f, fcntl.LOCK_UN)
+    return None
+
+
+class RunState(NamedTuple):
+    """Where a run folder stands (:func:`run_state`)."""
+
+    state: str  # 'new' (nothing run yet), 'unfinished' (resumable), 'done' (checkpoint at time.steps), 'diverged'
+    step: int  # the newest checkpoint's step (0 when new)
+    steps: int  # time.steps of config.toml (0 when new)
+    dt: float  # time.dt (ns; 0 when new)
+    recorded_step: Optional[int]  # the step of the last record in trajectory.h5 (None: none, or unreadable now)
+    holder: Optional[str]  # PID of the process running it now (:func:`lock_holder`), else None
+    idle_s: Optional[float]  # seconds since trajectory.h5 or a checkpoint last changed (None when new)
+    rate: Optional[float]  # steps per second between its last two checkpoints, when both are from the running process
+
+
+def run_state(folder: Path) -> RunState:
+    """The state of the run folder ``folder`` from its config.toml, checkpoint, last_good.npz,
+    trajectory.h5 and lock, read without changing anything (a running run may be inspected)."""
+    folder = Path(folder)
+    holder = lock_holder(folder)
+    if not (folder / CONFIG).exists():
+        return RunState("new", 0, 0, 0.0, None, holder, None, None)
+    time_config = tomllib.loads((folder / CONFIG).read_text())["time"]
+    steps, dt = int(time_config["steps"]), float(time_config["dt"])
+    step = int(load_checkpoint(folder)["step"])
+    if (folder / LAST_GOOD).exists():
+        state = "diverged"
+    else:
+        state = "done" if step >= steps else "unfinished"
+    try:
+        with h5py.File(folder / TRAJECTORY, "r") as f:
+            recorded = f["series/step"]
+            recorded_step = int(recorded[-1]) if recorded.shape[0] else None
+    except (OSError, KeyError):  # not written yet, or being written this instant
+        recorded_step = None
+    written = [p.stat().st_mtime for p in (folder / TRAJECTORY, folder / CHECKPOINT) if p.exists()]
+    return RunState(state, step, steps, dt, recorded_step, holder, time.time() - max(written) if written else None,
+                    _checkpoint_rate(folder, step) if holder else None)
+
+
+def _checkpoint_rate(folder: Path, step: int) -> Optional[float]:
+    """Steps per second from the two checkpoint generations, when both were written after the lock
+    was taken (the lock file is rewritten then), i.e. by the process running now."""
+    try:
+        started = (folder / LOCK).stat().st_mtime
+        newest, previous = (folder / CHECKPOINT).stat().st_mtime, (folder / CHECKPOINT_PREVIOUS).stat().st_mtime
+        if not started <= previous < newest:
+            return None
+        return (step - int(_load_verified(folder / CHECKPOINT_PREVIOUS)["step"])) / (newest - previous)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
 
 
 class TrajectoryWriter:

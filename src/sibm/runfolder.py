@@ -70,6 +70,15 @@ def replica_folder(folder: Path, index: int) -> Path:
     return Path(folder) / f"replica_{index:03d}"
 
 
+def replica_folders(folder: Path) -> list[Path]:
+    """The replicas' run folders when ``folder`` is a batch (``run.replicas`` > 1), else []."""
+    folder = Path(folder)
+    if (folder / io.TRAJECTORY).exists() or not (folder / io.CONFIG).exists():
+        return []
+    count = load_config(folder / io.CONFIG).run.replicas
+    return [replica_folder(folder, k) for k in range(count)] if count > 1 else []
+
+
 def start(config: RunConfig, folder: Path, quiet: bool = False) -> Outcome:
     """A new run of ``config`` in ``folder``: resolved config.toml, the step-0 checkpoint, the
     trajectory with its step-0 record, then checkpointed blocks up to ``time.steps``. With

@@ -152,15 +152,8 @@ def read_spec(folder: Path) -> dict:
 
 
 def point_state(folder: Path) -> str:
-    """'new' (nothing run), 'done' (checkpoint at time.steps), 'diverged' (last_good.npz) or
-    'unfinished' (resumable from its checkpoint)."""
-    if not (folder / io.CONFIG).exists():
-        return "new"
-    if (folder / io.LAST_GOOD).exists():
-        return "diverged"
-    config = tomllib.loads((folder / io.CONFIG).read_text())
-    ck = io.load_checkpoint(folder)
-    return "done" if int(ck["step"]) >= int(config["time"]["steps"]) else "unfinished"
+    """'new', 'done', 'diverged' or 'unfinished' (resumable from its checkpoint): :func:`sibm.io.run_state`."""
+    return io.run_state(folder).state
 
 
 def run_point(base_text: str, overrides: list, folder: str) -> dict:
