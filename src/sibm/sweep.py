@@ -202,6 +202,9 @@ def run_sweep(folder: Path, scheduler: Optional[str] = None, workers: Optional[i
     if scheduler is None:
         workers = workers or default_workers()
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               # no dashboard; the scheduler's HTTP routes on a free port (8787, its default,
+                               # warns when another cluster holds it)
+                               scheduler_kwargs={"dashboard": False, "dashboard_address": ":0"},
                                silence_logs=logging.ERROR)
         client = Client(cluster)
     else:
