@@ -173,6 +173,30 @@ checkpoint_every = 50
 """
 
 
+def test_a_reader_holding_the_trajectory_open_does_not_stop_the_run(tmp_path):
+    """A notebook (here this process) keeps trajectory.h5 open with HDF5's default file locking
+    while the run appends its blocks: with HDF5's lock on the writer too, the first append would
+    fail ("unable to lock file"); the writer opens without it (the folder lock keeps one writer)."""
+    config = _write(tmp_path, KILL_CONFIG.replace("steps = 100000", "steps = 600"))
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_cli("run", str(config), "--out", str(out), "--quiet"), stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (out / "trajectory.h5").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    reader = None
+    while reader is None and time.time() < deadline:
+        try:
+            reader = h5py.File(out / "trajectory.h5", "r")
+        except OSError:  # created but not yet closed by the writer
+            time.sleep(0.05)
+    try:
+        assert proc.wait(timeout=300) == 0, proc.stderr.read()
+    finally:
+        reader.close()
+    assert int(load_checkpoint(out)["step"]) == 600
+    assert len(read_trajectory(out)[0]["time"]) == 600 // 5 + 1
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
 def test_killed_run_stays_readable_and_resumes(tmp_path, sig):
     config = _write(tmp_path, KILL_CONFIG)

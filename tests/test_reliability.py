@@ -2,8 +2,11 @@
 resumable folder from the first moment, a lock, checkpoint generations with checksums, resume that
 validates before it changes anything, and bad command lines refused with exit 2."""
 
+import fcntl
 import json
+import os
 import shutil
+import threading
 
 import h5py
 import numpy as np
@@ -57,6 +60,19 @@ def test_a_folder_in_use_is_refused_with_the_holders_pid(tmp_path, capsys):
         assert main(["resume", str(out), "--steps", "10", "--quiet"]) == 2
         assert "in use by another sibm process (PID " in capsys.readouterr().err
         assert _files(out) == before
+
+
+def test_a_status_query_never_refuses_a_run_its_lock(tmp_path):
+    """`sibm status` (io.lock_holder) takes the lock shared for an instant; a run that asks for it
+    then waits that instant out instead of reporting the folder in use. The holder is reported
+    while the lock is held and None after."""
+    (tmp_path / io.LOCK).touch()
+    with open(tmp_path / io.LOCK) as query:
+        fcntl.flock(query, fcntl.LOCK_SH)
+        threading.Timer(0.1, fcntl.flock, (query, fcntl.LOCK_UN)).start()
+        with io.FolderLock(tmp_path):
+            assert io.lock_holder(tmp_path) == str(os.getpid())
+    assert io.lock_holder(tmp_path) is None
 
 
 def test_a_corrupt_checkpoint_falls_back_to_the_previous_generation(tmp_path, capsys):

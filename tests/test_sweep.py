@@ -5,7 +5,11 @@ interrupted ones resumed bit for bit); bad input refused before anything runs; r
 import json
 import os
 import shutil
+import signal
+import subprocess
+import sys
 import threading
+import time
 from pathlib import Path
 
 import h5py
@@ -142,6 +146,38 @@ def _assert_status(out, names, capsys):
         assert f"running (PID {os.getpid()})" in text and "steps/s, about 0 s left" in text
     assert main(["status", str(out / "runs")]) == 2
     assert "not a run, batch or sweep folder" in capsys.readouterr().err
+
+
+def test_a_killed_sweep_resumes_its_point_bit_for_bit(tmp_path, capsys):
+    """The whole sweep (client, cluster and worker) killed by SIGKILL while its point runs, as when
+    a session ends: `sibm status` then says the point is unfinished (the lock died with its
+    process), and the same command again resumes it from its checkpoint to the run that was never
+    killed, bit for bit."""
+    out = tmp_path / "sweep"
+    args = ["sweep", str(TINY), "--vary", "solutes.count=5", "--out", str(out), "--workers", "1",
+            "--set", "time.steps=6000", "--set", "output.checkpoint_every=100", "--set", "output.snapshot_every=1000"]
+    proc = subprocess.Popen([sys.executable, "-m", "sibm", *args], stderr=subprocess.DEVNULL, start_new_session=True)
+    point = out / "runs" / "000_count=5_seed=1"
+    deadline = time.time() + 180
+    try:
+        while time.time() < deadline:
+            if (point / io.CHECKPOINT).exists() and io.run_state(point).holder and io.run_state(point).step >= 300:
+                break
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+    while io.lock_holder(point) and time.time() < deadline:  # the worker dies a moment after the client
+        time.sleep(0.05)
+    killed = _status(out, capsys)["runs"][0]
+    assert killed["state"] == "unfinished" and killed["pid"] is None, killed
+    assert 300 <= killed["checkpoint_step"] < 6000
+    assert main(args) == 0
+    assert "1 point, 0 ended before, 1 to run" in capsys.readouterr().err
+    alone = tmp_path / "alone"
+    runfolder.start(load_config(TINY, ["time.steps=6000", "output.checkpoint_every=100", "output.snapshot_every=1000",
+                                       "solutes.count=5"]), alone, quiet=True)
+    _assert_same_run(point, alone)
 
 
 def test_bad_sweeps_are_refused_before_anything_runs(tmp_path, capsys):

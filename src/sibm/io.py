@@ -34,8 +34,15 @@ SUMMARY = "summary.json"
 CONFIG = "config.toml"
 
 
+def _writable(folder: Path, mode: str = "a"):
+    """trajectory.h5 opened for writing without HDF5's own file lock. The folder lock (:class:`FolderLock`)
+    already keeps one writer per folder; HDF5's lock would instead make a block's append fail
+    whenever a reader (a notebook, `sibm plot`, `sibm status`) has the file open at that moment."""
+    return h5py.File(Path(folder) / TRAJECTORY, mode, locking=False)
+
+
 def create_trajectory(folder: Path, faces=None):
-    with h5py.File(folder / TRAJECTORY, "w") as f:
+    with _writable(folder, "w") as f:
         f.create_group("series")
         f.create_group("snapshots")
         if faces is not None:
@@ -55,7 +62,7 @@ def _append(group, name, values):
 
 def append_block(folder: Path, series: dict, snapshots: dict):
     """Append a block's records and snapshots (dicts of arrays with the record axis first)."""
-    with h5py.File(folder / TRAJECTORY, "a") as f:
+    with _writable(folder) as f:
         for name, values in series.items():
             _append(f["series"], name, values)
         for name, values in snapshots.items():
@@ -64,7 +71,7 @@ def append_block(folder: Path, series: dict, snapshots: dict):
 
 def truncate_trajectory(folder: Path, n_records: int, n_snapshots: int):
     """Drop records and snapshots beyond a checkpoint (before a resume recomputes them)."""
-    with h5py.File(folder / TRAJECTORY, "a") as f:
+    with _writable(folder) as f:
         for group, n in (("series", n_records), ("snapshots", n_snapshots)):
             for d in f[group].values():
                 if d.shape[0] > n:
@@ -74,7 +81,7 @@ def truncate_trajectory(folder: Path, n_records: int, n_snapshots: int):
 def write_modal_temperature(folder: Path, modal_mean, unique, on_K):
     """/fluid/modal_temperature: T_k of (4.7) averaged over the records, one value per mode pair
     {k, N − k} (k = 0 excluded), and /fluid/on_K marking the modes of 𝒦."""
-    with h5py.File(folder / TRAJECTORY, "a") as f:
+    with _writable(folder) as f:
         for name, data in (("fluid/modal_temperature", np.asarray(modal_mean)[unique]), ("fluid/on_K", on_K[unique])):
             if name in f:
                 del f[name]
@@ -190,15 +197,22 @@ class FolderLock:
     def __init__(self, folder: Path):
         self.path = Path(folder) / LOCK
 
+    RETRIES = 8  # over ~1 s: :func:`lock_holder` takes the lock shared for an instant, which must not refuse a run
+
     def __enter__(self):
         self.file = open(self.path, "a+")
-        try:
-            fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self.file.seek(0)
-            holder = self.file.read().strip() or "unknown"
-            self.file.close()
-            raise FolderError(f"{str(self.path.parent)!r}: in use by another sibm process (PID {holder})") from None
+        for attempt in range(self.RETRIES + 1):
+            try:
+                fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if attempt < self.RETRIES:
+                    time.sleep(0.005 * 2**attempt)
+                    continue
+                self.file.seek(0)
+                holder = self.file.read().strip() or "unknown"
+                self.file.close()
+                raise FolderError(f"{str(self.path.parent)!r}: in use by another sibm process (PID {holder})") from None
         self.file.seek(0)
         self.file.truncate()
         self.file.write(str(os.getpid()))

@@ -195,7 +195,7 @@ def run_sweep(folder: Path, scheduler: Optional[str] = None, workers: Optional[i
     outcomes = {p["name"]: point_state(folder / RUNS / p["name"]) for p in pts}
     todo = [p for p in pts if outcomes[p["name"]] in ("new", "unfinished")]
     say = (lambda m: None) if quiet else (lambda m: print(f"sweep: {m}", file=sys.stderr, flush=True))
-    say(f"{len(pts)} points, {len(pts) - len(todo)} ended before, {len(todo)} to run")
+    say(f"{len(pts)} point{'s' if len(pts) > 1 else ''}, {len(pts) - len(todo)} ended before, {len(todo)} to run")
     write_results(folder, spec, outcomes)
     if not todo:
         return outcomes
