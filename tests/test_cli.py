@@ -189,6 +189,7 @@ def test_a_reader_holding_the_trajectory_open_does_not_stop_the_run(tmp_path):
             reader = h5py.File(out / "trajectory.h5", "r")
         except OSError:  # created but not yet closed by the writer
             time.sleep(0.05)
+    assert reader is not None and proc.poll() is None  # held open while the run still has blocks to append
     try:
         assert proc.wait(timeout=300) == 0, proc.stderr.read()
     finally:

@@ -92,7 +92,9 @@ def test_sweep_runs_each_point_as_sibm_run_and_continues_where_it_stopped(tmp_pa
     reference = tmp_path / "reference"
     shutil.copytree(out / "runs" / names[1], reference)
     (out / "runs" / names[1] / io.CHECKPOINT).unlink()
-    shutil.rmtree(out / "runs" / names[3])
+    for path in (out / "runs" / names[3]).iterdir():  # as if killed before its step-0 checkpoint
+        if path.name not in (io.CONFIG, io.LOCK):
+            path.unlink()
     done_before = (out / "runs" / names[0] / io.TRAJECTORY).stat().st_mtime_ns
     assert sweep.point_state(out / "runs" / names[1]) == "unfinished"
     _assert_status(out, names, capsys)
@@ -119,31 +121,43 @@ def _status(folder, capsys) -> dict:
 
 
 def _assert_status(out, names, capsys):
-    """`sibm status` of the stopped sweep: point 1 unfinished at its older checkpoint, point 3 new
-    with the planned steps; a point whose lock is held is running, with the holder's PID, and its
-    rate comes from its two checkpoints only when both were written after the lock was taken."""
+    """`sibm status` of the stopped sweep: point 1 unfinished at its older checkpoint, point 3 (its
+    config written, no checkpoint yet) new with the planned steps. A folder whose lock is held is
+    running, with the holder's PID, unless it has ended (a batch holds its ended replicas' locks);
+    its rate comes from its two checkpoints only when both were written after the lock was taken."""
     steps = load_config(out / "runs" / names[0] / io.CONFIG).time.steps
     ck1 = int(io.load_checkpoint(out / "runs" / names[1])["step"])
     assert 0 < ck1 < steps
-    runs = {r["name"]: r for r in _status(out, capsys)["runs"]}
+    status = _status(out, capsys)
+    runs = {r["name"]: r for r in status["runs"]}
     assert [runs[n]["state"] for n in names] == ["done", "unfinished", "done", "new"]
     assert runs[names[1]]["checkpoint_step"] == ck1 and runs[names[1]]["step"] == steps  # its records ran ahead
-    assert runs[names[3]]["steps"] == steps and runs[names[3]]["step"] == 0
-    point = out / "runs" / names[0]
-    with io.FolderLock(point):
-        row = _status(point, capsys)["runs"][0]
-        assert row["state"] == "running" and row["pid"] == str(os.getpid()) and row["steps_per_s"] is None
-        previous = int(np.load(point / io.CHECKPOINT_PREVIOUS)["step"])
-        later = (point / io.LOCK).stat().st_mtime + 1.0
-        os.utime(point / io.CHECKPOINT_PREVIOUS, (later, later))
-        os.utime(point / io.CHECKPOINT, (later + 10.0, later + 10.0))
-        status = _status(point, capsys)
-        assert status["runs"][0]["steps_per_s"] == pytest.approx((steps - previous) / 10.0)
-        assert status["fraction_done"] == 1.0
-        assert main(["status", str(out)]) == 0
+    assert (runs[names[3]]["steps"], runs[names[3]]["step"], runs[names[3]]["checkpoint_step"]) == (steps, 0, None)
+    assert runs[names[3]]["total_time"] == steps * load_config(out / "runs" / names[0] / io.CONFIG).time.dt
+    assert status["fraction_done"] == pytest.approx((3 * steps) / (4 * steps)) and status["seconds_left"] is None
+    with io.FolderLock(out / "runs" / names[0]), io.FolderLock(out / "runs" / names[1]):
+        runs = {r["name"]: r for r in _status(out, capsys)["runs"]}
+        assert runs[names[0]]["state"] == "done" and runs[names[0]]["steps_per_s"] is None
+        assert runs[names[1]]["state"] == "running" and runs[names[1]]["pid"] == str(os.getpid())
+        assert runs[names[1]]["steps_per_s"] is None  # one checkpoint generation left
+    longer = out.parent / "longer"  # point 0 with twice the steps: unfinished, and running while locked
+    shutil.copytree(out / "runs" / names[0], longer)
+    (longer / io.CONFIG).write_text((longer / io.CONFIG).read_text().replace(f"steps = {steps}\n", f"steps = {2 * steps}\n"))
+    with io.FolderLock(longer):
+        previous = int(np.load(longer / io.CHECKPOINT_PREVIOUS)["step"])
+        later = (longer / io.LOCK).stat().st_mtime + 1.0
+        os.utime(longer / io.CHECKPOINT_PREVIOUS, (later, later))
+        os.utime(longer / io.CHECKPOINT, (later + 10.0, later + 10.0))
+        status = _status(longer, capsys)
+        row = status["runs"][0]
+        assert row["state"] == "running" and row["steps_per_s"] == pytest.approx((steps - previous) / 10.0)
+        assert status["seconds_left"] == pytest.approx(steps / row["steps_per_s"]) and status["fraction_done"] == 0.5
+        assert main(["status", str(longer)]) == 0
         text = capsys.readouterr().out
-        assert text.startswith(f"{out}: 4 runs: 1 running, 1 unfinished, 1 done, 1 new; 75.0 % of all steps")
-        assert f"running (PID {os.getpid()})" in text and "steps/s, about 0 s left" in text
+        assert text.startswith(f"{longer}: 1 run: 1 running; 50.0 % of all steps, about ")
+        assert f"running (PID {os.getpid()})" in text and "steps/s, about " in text
+    assert main(["status", str(out)]) == 0
+    assert capsys.readouterr().out.startswith(f"{out}: 4 runs: 2 done, 1 unfinished, 1 new; 75.0 % of all steps\n")
     assert main(["status", str(out / "runs")]) == 2
     assert "not a run, batch or sweep folder" in capsys.readouterr().err
 

@@ -55,38 +55,35 @@ def _status(args):
     if sweep.is_sweep(folder):
         spec = sweep.read_spec(folder)
         base = tomllib.loads(spec["config"])
-        runs = [(p["name"], folder / sweep.RUNS / p["name"],
-                 int(apply_overrides(base, p["overrides"])["time"]["steps"])) for p in spec["points"]]
+        runs = [(p["name"], folder / sweep.RUNS / p["name"], apply_overrides(base, p["overrides"])["time"])
+                for p in spec["points"]]
     elif (folder / io.CONFIG).exists():
         runs = [(run.name, run, None) for run in replica_folders(folder) or [folder]]
     else:
         raise io.FolderError(f"{str(folder)!r}: not a run, batch or sweep folder (no config.toml or sweep.json)")
-    rows = []
-    for name, run, planned in runs:
-        st = io.run_state(run)
-        steps = st.steps or planned or 0
-        at = max(st.step, st.recorded_step or 0)
-        rows.append({"name": name, "state": "running" if st.holder else st.state, "pid": st.holder,
-                     "step": at, "checkpoint_step": st.step, "steps": steps, "time": at * st.dt,
-                     "total_time": steps * st.dt, "idle_s": st.idle_s, "steps_per_s": st.rate})
+    rows = [_status_row(name, run, planned) for name, run, planned in runs]
     total = sum(r["steps"] for r in rows)
     fraction = sum(min(r["step"], r["steps"]) for r in rows) / total if total else 0.0
-    left = sum(max(r["steps"] - r["step"], 0) for r in rows if r["state"] not in ("done", "diverged"))
+    left = sum(max(r["steps"] - r["step"], 0) for r in rows if r["state"] in ("new", "running", "unfinished"))
     rate = sum(r["steps_per_s"] or 0.0 for r in rows)
+    seconds_left = left / rate if rate else None
     if args.json:
-        print(json.dumps({"folder": str(folder), "fraction_done": fraction, "runs": rows}, indent=2))
+        print(json.dumps({"folder": str(folder), "fraction_done": fraction, "steps_per_s": rate or None,
+                          "seconds_left": seconds_left, "runs": rows}, indent=2))
         return EXIT_OK
     counts = {}
     for r in rows:
         counts[r["state"]] = counts.get(r["state"], 0) + 1
     print(f"{folder}: {len(rows)} run{'s' if len(rows) > 1 else ''}: "
           + ", ".join(f"{n} {state}" for state, n in counts.items()) + f"; {100 * fraction:.1f} % of all steps"
-          + (f", about {_duration(left / rate)} left at the running runs' rate" if rate else ""))
+          + (f", about {_duration(seconds_left)} left at the running runs' rate" if rate else ""))
     width = max(len(r["name"]) for r in rows)
     for r in rows:
-        state = f"running (PID {r['pid']})" if r["pid"] else r["state"]
+        state = f"running (PID {r['pid']})" if r["state"] == "running" else r["state"]
         line = f"  {r['name']:<{width}}  {state:<20}"
-        if r["state"] != "new":
+        if r["state"] == "damaged":
+            line += f"  {r['problem']}"
+        elif r["checkpoint_step"] is not None:
             line += (f"  step {r['step']} of {r['steps']} ({100 * r['step'] / max(r['steps'], 1):.1f} %), "
                      f"{r['time']:g} of {r['total_time']:g} ns; checkpoint at step {r['checkpoint_step']}; "
                      f"last written {_duration(r['idle_s'])} ago")
@@ -96,7 +93,31 @@ def _status(args):
     return EXIT_OK
 
 
-def _duration(seconds: float) -> str:
+def _status_row(name: str, run: Path, planned: Optional[dict]) -> dict:
+    """One run folder's row of `sibm status`; ``planned`` the [time] table a sweep point will run
+    with (for a point not started). State: done and diverged as the folder says (a batch holds its
+    ended replicas' locks to its end), else running while a process holds the lock, else the folder's."""
+    from sibm import io
+
+    row = {"name": name, "state": "new", "pid": None, "step": 0, "checkpoint_step": None, "steps": 0, "time": 0.0,
+           "total_time": 0.0, "idle_s": None, "steps_per_s": None}
+    try:
+        st = io.run_state(run)
+    except io.FolderError as error:  # no checkpoint generation loads
+        return {**row, "state": "damaged", "problem": str(error)}
+    steps, dt = st.steps, st.dt
+    if not steps and planned is not None:
+        steps, dt = int(planned["steps"]), float(planned["dt"])
+    state = st.state if st.state in ("done", "diverged") or not st.holder else "running"
+    started = st.state != "new"
+    at = max(st.step, st.recorded_step or 0)
+    return {**row, "state": state, "pid": st.holder, "step": at, "checkpoint_step": st.step if started else None,
+            "steps": steps, "time": at * dt, "total_time": steps * dt, "idle_s": st.idle_s, "steps_per_s": st.rate}
+
+
+def _duration(seconds: Optional[float]) -> str:
+    if seconds is None:
+        return "never"
     if seconds < 120:
         return f"{seconds:.0f} s"
     return f"{seconds / 60:.0f} min" if seconds < 7200 else f"{seconds / 3600:.1f} h"

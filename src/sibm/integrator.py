@@ -93,7 +93,7 @@ class ExplicitStepper:
 
     scheme: ClassVar[str] = "explicit"
     fluid: Fluid = _static()
-    dt: float = 0.0  # a leaf, so that steps at different Δt share one compiled program
+    dt: float  # a leaf, so that steps at different Δt share one compiled program
     coefficients: FluidCoefficients = None
     system: ImmersedSystem = None
     slip_noise: str = _static(default="independent")

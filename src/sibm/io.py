@@ -261,6 +261,9 @@ def run_state(folder: Path) -> RunState:
         return RunState("new", 0, 0, 0.0, None, holder, None, None)
     time_config = tomllib.loads((folder / CONFIG).read_text())["time"]
     steps, dt = int(time_config["steps"]), float(time_config["dt"])
+    if not any((folder / name).exists() for name in (CHECKPOINT, CHECKPOINT_PREVIOUS)):
+        # starting (its config written, its step-0 checkpoint not yet), or killed in that instant
+        return RunState("new", 0, steps, dt, None, holder, None, None)
     step = int(load_checkpoint(folder)["step"])
     if (folder / LAST_GOOD).exists():
         state = "diverged"
@@ -274,7 +277,7 @@ def run_state(folder: Path) -> RunState:
         recorded_step = None
     written = [p.stat().st_mtime for p in (folder / TRAJECTORY, folder / CHECKPOINT) if p.exists()]
     return RunState(state, step, steps, dt, recorded_step, holder, time.time() - max(written) if written else None,
-                    _checkpoint_rate(folder, step) if holder else None)
+                    _checkpoint_rate(folder, step) if holder and state == "unfinished" else None)
 
 
 def _checkpoint_rate(folder: Path, step: int) -> Optional[float]:
@@ -285,7 +288,9 @@ def _checkpoint_rate(folder: Path, step: int) -> Optional[float]:
         newest, previous = (folder / CHECKPOINT).stat().st_mtime, (folder / CHECKPOINT_PREVIOUS).stat().st_mtime
         if not started <= previous < newest:
             return None
-        return (step - int(_load_verified(folder / CHECKPOINT_PREVIOUS)["step"])) / (newest - previous)
+        with np.load(folder / CHECKPOINT_PREVIOUS, allow_pickle=False) as data:  # its step only
+            advanced = step - int(data["step"])
+        return advanced / (newest - previous) if advanced > 0 else None  # not when a generation rotated between reads
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         return None
 

@@ -151,6 +151,11 @@ def read_spec(folder: Path) -> dict:
         raise io.FolderError(f"{str(Path(folder) / SWEEP)!r}: cannot be read ({error})") from None
 
 
+STARTED_FILES = {io.LOCK, io.CONFIG}
+"""What a run folder holds before its step-0 checkpoint (runfolder.start writes config.toml, then the
+checkpoint, then trajectory.h5)."""
+
+
 def point_state(folder: Path) -> str:
     """'new', 'done', 'diverged' or 'unfinished' (resumable from its checkpoint): :func:`sibm.io.run_state`."""
     return io.run_state(folder).state
@@ -167,8 +172,9 @@ def run_point(base_text: str, overrides: list, folder: str) -> dict:
         return {"outcome": state, "ran": False, "seconds": 0.0}
     t0 = time.perf_counter()
     if state == "new":
-        if folder.exists() and {p.name for p in folder.iterdir()} <= {io.LOCK}:
-            (folder / io.LOCK).unlink(missing_ok=True)  # a start killed before it wrote config.toml
+        if folder.exists() and io.lock_holder(folder) is None and {p.name for p in folder.iterdir()} <= STARTED_FILES:
+            for name in STARTED_FILES:  # a start killed before its step-0 checkpoint: nothing to resume
+                (folder / name).unlink(missing_ok=True)
         config = parse_config(apply_overrides(tomllib.loads(base_text), overrides))
         outcome = runfolder.start(config, folder, quiet=True)
     else:
@@ -204,7 +210,7 @@ def run_sweep(folder: Path, scheduler: Optional[str] = None, workers: Optional[i
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                # no dashboard; the scheduler's HTTP routes on a free port (8787, its default,
                                # warns when another cluster holds it)
-                               scheduler_kwargs={"dashboard": False, "dashboard_address": ":0"},
+                               scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
                                silence_logs=logging.ERROR)
         client = Client(cluster)
     else:
