@@ -14,11 +14,11 @@ from sibm.statistics import compare
 # (sibm check), so Δt = 0.05 ns is a = 1.2 of the stability limit 2; a 25 k_BT barrier: with 15 k_BT the
 # thermally roughened 42-vertex mesh let a solute out once in 20 000 Monte Carlo moves
 SMALL = {"grid": {"N": 12, "L": 93.75},
-         "time": {"dt": 0.05, "steps": 10000, "slip_noise": "averaged"},
+         "time": {"dt": 0.05, "steps": 20000, "slip_noise": "averaged"},
          "membrane": {"enabled": True, "subdivisions": 1, "radius": 28.0, "sigma": 10680.0, "kappa_b": 1.3e7,
                       "kappa_s": 2.5871e6, "permeability": 3e-4, "slip": "isotropic"},
          "solutes": {"count": 12, "barrier_kT": 25.0}, "confinement": {"kind": "membrane"},
-         "output": {"every": 10, "snapshot_every": 10000, "checkpoint_every": 10000, "equilibration": 200.0},
+         "output": {"every": 10, "snapshot_every": 20000, "checkpoint_every": 20000, "equilibration": 200.0},
          "mc": {"solute_step_size": 0.3, "leapfrog_steps": 20}}
 
 
@@ -45,19 +45,18 @@ def _assert_same_equilibrium(dynamic, reference):
 
 
 def test_small_vesicle_samples_the_monte_carlo_equilibrium(tmp_path):
-    """With the scale-entropy correction and the averaged slip noise at Δt = 0.05 ns (500 ns, ~10
-    τ_V): R_V and σA agree with 5000 Monte Carlo moves within 3 combined SEs (measured 27.86 ±
-    0.51 against 27.54 ± 0.09 nm, z = 0.6; at 1000 ns, 27.78 ± 0.42 against 27.51 ± 0.10). With the
-    paper's independent noise the same step overheats the stiff modes and the vesicle swells: the
-    same 500 ns gave 30.87 ± 0.54 nm, z = 6.1 for R_V and 5.9 for σA, which this test sees
-    (docs/theory.md: 31.1 ± 0.4 against 27.2 nm)."""
+    """With the scale-entropy correction and the averaged slip noise at Δt = 0.05 ns (1000 ns, ~20
+    τ_V): R_V and σA agree with 5000 Monte Carlo moves within 3 combined SEs (measured 27.78 ±
+    0.42 against 27.51 ± 0.10 nm, z = 0.6). With the paper's independent noise the same step overheats the
+    stiff modes and the vesicle swells, R_V = 31.1 ± 0.4 against 27.2 nm (docs/theory.md), which this
+    test would see (SE ≈ 0.4 nm)."""
     _assert_same_equilibrium(_run(tmp_path, "sibm", SMALL), _monte_carlo(tmp_path, SMALL, 5000))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("correction, sigma", [(True, 10680.0), (False, 47170.0)], ids=["corrected", "literal"])
 def test_small_vesicle_samples_the_monte_carlo_equilibrium_long(tmp_path, correction, sigma):
-    """Both models, 8× longer, 4000 ns against 20 000 moves: the corrected one (measured R_V 27.34 ±
+    """Both models, 4× longer, 4000 ns against 20 000 moves: the corrected one (measured R_V 27.34 ±
     0.28 against 27.35 ± 0.06 nm) and the literal model (no scale-entropy term, σ raised by
     (N_p + N_v − 1)/N_p, its hard-wall estimate; 22.27 ± 0.09 against 22.21 ± 0.02 nm)."""
     data = {section: dict(values) for section, values in SMALL.items()}
