@@ -173,6 +173,24 @@ checkpoint_every = 50
 """
 
 
+def test_a_closed_output_pipe_is_not_an_internal_error(tmp_path, monkeypatch):
+    """`sibm status DIR | head`: the write that meets the closed pipe ends the command with 141,
+    without an internal-error line or a sibm-error.log in the folder it only reads."""
+    out = tmp_path / "run"
+    assert main(["run", str(TINY), "--out", str(out), "--quiet", "--set", "time.steps=10"]) == 0
+
+    class ClosedPipe:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    assert main(["status", str(out)]) == 141
+    assert not (out / "sibm-error.log").exists()
+
+
 def test_a_reader_holding_the_trajectory_open_does_not_stop_the_run(tmp_path):
     """A notebook (here this process) keeps trajectory.h5 open with HDF5's default file locking
     while the run appends its blocks: with HDF5's lock on the writer too, the first append would

@@ -4,11 +4,12 @@ Exit codes (docs/output.md): 0 done; 1 the run stopped because it diverged (the 
 last good state); 2 bad input (config, file, folder, or a folder in use), nothing written; 3
 ``sibm check``: the time step is unstable; 4 ``sibm compare``: the two runs disagree; 70 internal error (a bug: one line on stderr, the
 traceback in sibm-error.log); 130 interrupted by SIGINT (a checkpoint was written; ``sibm resume``
-continues).
+continues); 141 the reader of its output went away (``sibm status DIR | head``).
 """
 
 import argparse
 import json
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -17,6 +18,7 @@ from typing import Optional
 from sibm.config import ConfigError, load_config
 
 EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_UNSTABLE, EXIT_DISAGREE, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 70, 130
+EXIT_PIPE_CLOSED = 141  # 128 + SIGPIPE, as a shell reports a command whose output pipe closed
 EXIT_CODES = {"done": EXIT_OK, "diverged": EXIT_DIVERGED, "interrupted": EXIT_INTERRUPTED}
 
 
@@ -560,7 +562,7 @@ def parser():
     from sibm import units
 
     p = argparse.ArgumentParser(prog="sibm", description="Stochastic immersed boundary method (Wu, Fai, Atzberger & Peskin 2015).",
-                                epilog="exit codes: 0 done, 1 diverged, 2 bad input, 3 unstable (check), 4 disagree (compare), 70 internal error, 130 interrupted")
+                                epilog="exit codes: 0 done, 1 diverged, 2 bad input, 3 unstable (check), 4 disagree (compare), 70 internal error, 130 interrupted, 141 output pipe closed")
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(q, config=True):
@@ -659,6 +661,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("sibm: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # `sibm status DIR | head`: not a bug, and nothing more to say
+        try:  # the interpreter flushes stdout at exit: point it at /dev/null first
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError, AttributeError):
+            pass
+        return EXIT_PIPE_CLOSED
     except Exception as error:  # a bug: one line here, the traceback in a log file
         log = _error_log(args)
         try:
