@@ -322,7 +322,7 @@ def test_create_checks_its_settings(membrane_stepper):
     assert any(leaf is sim.system.mobility for leaf in leaves)  # the system is traced, not baked in
 
 
-def test_sibm_run_with_the_mc_scheme_gives_the_exact_mean_area(tmp_path):
+def test_sibm_run_with_the_mc_scheme_gives_the_exact_mean_area(tmp_path, capsys):
     """`sibm run` with time.scheme = "mc" writes the usual run folder; its summary.json gives the
     exact ⟨σA⟩ = (3/2)(N_v − 1) k_BT = 61.5 k_BT of the literal 42-vertex model (no fluid series).
     κ_s = 1e6: at 1e5 the equilibrium of this energy holds inverted triangles, and once dilation
@@ -361,3 +361,7 @@ equilibration = 800.0
     assert "temperature" not in summary  # no fluid is sampled
     mean, se = summary["energy_tension"]["mean"] / KT, summary["energy_tension"]["stderr"] / KT
     assert Z3 * se < 1.5 and abs(mean - 1.5 * (n_v - 1)) < Z3 * se, (mean, se)
+    assert main(["status", str(out)]) == 0  # moves, not simulated time
+    assert capsys.readouterr().out.splitlines()[1].split()[1:7] == ["done", "step", "8000", "of", "8000", "(100.0"]
+    assert main(["status", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["runs"][0]["monte_carlo"] is True

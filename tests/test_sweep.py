@@ -132,6 +132,7 @@ def _assert_status(out, names, capsys):
     runs = {r["name"]: r for r in status["runs"]}
     assert [runs[n]["state"] for n in names] == ["done", "unfinished", "done", "new"]
     assert runs[names[1]]["checkpoint_step"] == ck1 and runs[names[1]]["step"] == steps  # its records ran ahead
+    assert not any(r["monte_carlo"] for r in runs.values())
     assert (runs[names[3]]["steps"], runs[names[3]]["step"], runs[names[3]]["checkpoint_step"]) == (steps, 0, None)
     assert runs[names[3]]["total_time"] == steps * load_config(out / "runs" / names[0] / io.CONFIG).time.dt
     assert status["fraction_done"] == pytest.approx((3 * steps) / (4 * steps)) and status["seconds_left"] is None

@@ -86,9 +86,9 @@ def _status(args):
         if r["state"] == "damaged":
             line += f"  {r['problem']}"
         elif r["checkpoint_step"] is not None:
-            line += (f"  step {r['step']} of {r['steps']} ({100 * r['step'] / max(r['steps'], 1):.1f} %), "
-                     f"{r['time']:g} of {r['total_time']:g} ns; checkpoint at step {r['checkpoint_step']}; "
-                     f"last written {_duration(r['idle_s'])} ago")
+            simulated = "" if r["monte_carlo"] else f", {r['time']:g} of {r['total_time']:g} ns"  # moves have no time
+            line += (f"  step {r['step']} of {r['steps']} ({100 * r['step'] / max(r['steps'], 1):.1f} %){simulated}; "
+                     f"checkpoint at step {r['checkpoint_step']}; last written {_duration(r['idle_s'])} ago")
         if r["steps_per_s"]:
             line += f"; {r['steps_per_s']:.3g} steps/s, about {_duration((r['steps'] - r['step']) / r['steps_per_s'])} left"
         print(line.rstrip())
@@ -99,10 +99,12 @@ def _status_row(name: str, run: Path, planned: Optional[dict]) -> dict:
     """One run folder's row of `sibm status`; ``planned`` the [time] table a sweep point will run
     with (for a point not started). State: done and diverged as the folder says (a batch holds its
     ended replicas' locks to its end), else running while a process holds the lock, else the folder's."""
+    import tomllib
+
     from sibm import io
 
     row = {"name": name, "state": "new", "pid": None, "step": 0, "checkpoint_step": None, "steps": 0, "time": 0.0,
-           "total_time": 0.0, "idle_s": None, "steps_per_s": None}
+           "total_time": 0.0, "idle_s": None, "steps_per_s": None, "monte_carlo": False}
     try:
         st = io.run_state(run)
     except io.FolderError as error:  # no checkpoint generation loads
@@ -110,11 +112,14 @@ def _status_row(name: str, run: Path, planned: Optional[dict]) -> dict:
     steps, dt = st.steps, st.dt
     if not steps and planned is not None:
         steps, dt = int(planned["steps"]), float(planned["dt"])
+    config = run / io.CONFIG
+    scheme = tomllib.loads(config.read_text())["time"].get("scheme") if config.exists() else (planned or {}).get("scheme")
     state = st.state if st.state in ("done", "diverged") or not st.holder else "running"
     started = st.state != "new"
     at = max(st.step, st.recorded_step or 0)
     return {**row, "state": state, "pid": st.holder, "step": at, "checkpoint_step": st.step if started else None,
-            "steps": steps, "time": at * dt, "total_time": steps * dt, "idle_s": st.idle_s, "steps_per_s": st.rate}
+            "steps": steps, "time": at * dt, "total_time": steps * dt, "idle_s": st.idle_s, "steps_per_s": st.rate,
+            "monte_carlo": scheme == "mc"}
 
 
 def _duration(seconds: Optional[float]) -> str:

@@ -245,7 +245,7 @@ class RunState(NamedTuple):
     state: str  # 'new' (nothing run yet), 'unfinished' (resumable), 'done' (checkpoint at time.steps), 'diverged'
     step: int  # the newest checkpoint's step (0 when new)
     steps: int  # time.steps of config.toml (0 when new)
-    dt: float  # time.dt (ns; 0 when new)
+    dt: float  # time.dt (ns; 0 when new; for time.scheme = "mc" a pseudo-time per move)
     recorded_step: Optional[int]  # the step of the last record in trajectory.h5 (None: none, or unreadable now)
     holder: Optional[str]  # PID of the process running it now (:func:`lock_holder`), else None
     idle_s: Optional[float]  # seconds since trajectory.h5 or a checkpoint last changed (None when new)
