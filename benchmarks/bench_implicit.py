@@ -1,13 +1,16 @@
-"""Cost per simulated nanosecond: the implicit step at Δt = 1 ns against the explicit step at
-its largest stable Δt, on a stiff vesicle (issue 11, docs/implicit.md).
+"""Cost per simulated nanosecond: the implicit and multirate steps at Δt = 1 ns against the
+explicit step at its largest stable Δt, on a stiff vesicle (issue 11, docs/multirate.md,
+docs/implicit.md).
 
 The vesicle: 642 vertices (``--subdivisions 3``), R = 100 nm, 100 solutes, Table 2's σ and κ_s,
-κ_b = 20 k_BT, isotropic slip γ = 5e6, membrane confinement, N = 64, L = 500 nm, thermal. The
+κ_b = 20 k_BT, slip γ = 5e6 (``--slip`` isotropic or normal), membrane confinement, N = 64,
+L = 500 nm, thermal. The
 explicit Δt_max is estimated here (``sibm.stability.estimate_stability``, as ``sibm check`` does)
 and each step is timed over ``--steps`` jitted steps after a warm-up, with the implicit step's GMRES
-iterations per step (their distribution over the timed steps).
+iterations per step (their distribution over the timed steps) where the step solves.
 
-Run: ``python benchmarks/bench_implicit.py`` (``--subdivisions 4`` for 2562 vertices, ``--N 32``).
+Run: ``python benchmarks/bench_implicit.py`` (``--subdivisions 4`` for 2562 vertices, ``--N 32``,
+``--schemes multirate``).
 """
 
 import argparse
@@ -16,7 +19,6 @@ import platform
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from sibm.builder import build
@@ -25,22 +27,24 @@ from sibm.stability import estimate_stability
 from sibm.units import BOLTZMANN, TEMPERATURE
 
 
-def vesicle(scheme: str, dt: float, subdivisions: int, N: int):
+def vesicle(scheme: str, dt: float, subdivisions: int, N: int, slip: str):
     return parse_config({
         "grid": {"N": N, "L": 500.0}, "time": {"dt": dt, "steps": 1000, "scheme": scheme},
         "membrane": {"enabled": True, "subdivisions": subdivisions, "radius": 100.0,
-                     "kappa_b": 20 * BOLTZMANN * TEMPERATURE, "kappa_s": 2.5871e8, "gamma": 5e6},
+                     "kappa_b": 20 * BOLTZMANN * TEMPERATURE, "kappa_s": 2.5871e8, "gamma": 5e6,
+                     "slip": slip},
         "solutes": {"count": 100}, "confinement": {"kind": "membrane"}})
 
 
 def time_steps(sim, n_steps: int):
     """(seconds per step, Krylov iterations of each timed step or None) from the initial state."""
-    step = jax.jit(sim.stepper.step)
-    state = step(sim.initial_state(), jax.random.fold_in(sim.key, 0))
+    step = jax.jit(lambda state, n: sim.stepper.step(state, jax.random.fold_in(sim.key, n),
+                                                     jax.random.fold_in(sim.key, n + 1)))
+    state = step(sim.initial_state(), 0)
     jax.block_until_ready(state.X)
     iterations, start = [], time.perf_counter()
     for n in range(1, n_steps + 1):
-        state = step(state, jax.random.fold_in(sim.key, n))
+        state = step(state, n)
         if state.solver is not None:
             iterations.append(int(state.solver.iterations))  # a sync per step, as a run's records are not
     jax.block_until_ready(state.X)
@@ -52,24 +56,32 @@ def main():
     parser.add_argument("--subdivisions", type=int, default=3)
     parser.add_argument("--N", type=int, default=64)
     parser.add_argument("--steps", type=int, default=10, help="timed steps per scheme (default 10)")
+    parser.add_argument("--slip", choices=("isotropic", "normal"), default="isotropic")
+    parser.add_argument("--schemes", nargs="+", choices=("implicit", "multirate"), default=["implicit", "multirate"])
     args = parser.parse_args()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs, "
           f"{platform.processor() or platform.machine()}")
-    explicit = build(vesicle("explicit", 1.0, args.subdivisions, args.N))
-    est = estimate_stability(explicit.stepper, explicit.X0)
-    explicit = build(vesicle("explicit", est.dt_max, args.subdivisions, args.N))
-    per_step_explicit, _ = time_steps(explicit, args.steps)
-    implicit = build(vesicle("implicit", 1.0, args.subdivisions, args.N))
-    per_step_implicit, iterations = time_steps(implicit, args.steps)
-    n_v = explicit.system.n_membrane
-    print(f"{n_v} vertices, 100 solutes, N = {args.N}")
-    print(f"explicit: dt_max = {est.dt_max:.4g} ns (fastest rate {est.fastest_rate:.4g} /ns); "
-          f"{1e3 * per_step_explicit:.1f} ms per step, {per_step_explicit / est.dt_max:.3g} s per ns")
-    its = np.asarray(iterations)
-    print(f"implicit: dt = 1 ns; {1e3 * per_step_implicit:.1f} ms per step, {per_step_implicit:.3g} s per ns; "
-          f"GMRES iterations per step: mean {its.mean():.1f}, min {its.min()}, median {np.median(its):g}, max {its.max()}")
-    print(f"implicit is {per_step_explicit / est.dt_max / per_step_implicit:.3g}× cheaper per simulated ns")
+    def build_for(scheme, dt):
+        return build(vesicle(scheme, dt, args.subdivisions, args.N, args.slip))
 
+    explicit = build_for("explicit", 1.0)
+    est = estimate_stability(explicit.stepper, explicit.X0)
+    explicit = build_for("explicit", est.dt_max)
+    per_step_explicit, _ = time_steps(explicit, args.steps)
+    per_ns_explicit = per_step_explicit / est.dt_max
+    print(f"{explicit.system.n_membrane} vertices, 100 solutes, N = {args.N}, {args.slip} slip")
+    print(f"explicit: dt_max = {est.dt_max:.4g} ns (fastest rate {est.fastest_rate:.4g} /ns); "
+          f"{1e3 * per_step_explicit:.1f} ms per step, {per_ns_explicit:.3g} s per ns")
+    for scheme in args.schemes:
+        sim = build_for(scheme, 1.0)
+        per_step, iterations = time_steps(sim, args.steps)
+        line = f"{scheme}: dt = 1 ns, {sim.stepper.slip_substeps} slip substeps; {1e3 * per_step:.1f} ms per step"
+        if iterations is not None:
+            its = np.asarray(iterations)
+            line += (f"; GMRES iterations per step: mean {its.mean():.1f}, min {its.min()}, median {np.median(its):g}, "
+                     f"max {its.max()}")
+        print(line)
+        print(f"{scheme} is {per_ns_explicit / per_step:.3g}× cheaper per simulated ns")
 
 if __name__ == "__main__":
     main()

@@ -48,7 +48,7 @@ def mean_area(kappa_b=0.0, kappa_s=0.0, dt=1.0, steps=20_000, seed=0, radius=35.
     # a term with a zero modulus adds nothing to the energy or the forces: left out (as sibm.terms does)
     energy = tuple(term for term, modulus in zip(energy, (kappa_b, sigma, kappa_s)) if modulus != 0)
     system = ImmersedSystem(n, 0, terms=energy, mobility=jnp.full(n, 1 / gamma), mesh=mesh)
-    if scheme == "implicit":  # X for the automatic slip substeps (docs/implicit.md), unless they are given
+    if scheme in ("implicit", "multirate"):  # X for the automatic slip substeps, unless they are given
         options.setdefault("X", X)
     stepper = make_stepper(Fluid(grid, DENSITY, VISCOSITY, KT, grid.h), system, dt, scheme, **options)
     _, areas, _ = simulate(stepper, stepper.init(jnp.asarray(X)), jax.random.key(seed), steps // 10, 10,
@@ -66,22 +66,24 @@ def main(argv=None):
     parser.add_argument("--dt", type=float, default=1.0, help="time step, ns (default 1)")
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--scheme", choices=("explicit", "implicit"), default="explicit",
-                        help="time.scheme (default explicit; docs/implicit.md)")
+    parser.add_argument("--scheme", choices=("explicit", "multirate", "implicit"), default="explicit",
+                        help="time.scheme (default explicit; docs/multirate.md, docs/implicit.md)")
     parser.add_argument("--slip-noise", choices=("independent", "averaged"), default="independent",
                         help="explicit: time.slip_noise (default independent, the paper's; docs/stability.md)")
-    parser.add_argument("--slip-substeps", type=int, help="implicit: slip substeps (default automatic)")
+    parser.add_argument("--slip-substeps", type=int, help="implicit, multirate: slip substeps (default automatic)")
     parser.add_argument("--divergence-correction", action="store_true",
                         help="implicit: add k_BT δt ∇·M_eff to each slip substep (docs/implicit.md)")
     args = parser.parse_args(argv)
     start = time.perf_counter()
     if args.scheme != "explicit" and args.slip_noise != "independent":
         parser.error("--slip-noise averaged is for --scheme explicit")
+    if args.divergence_correction and args.scheme != "implicit":
+        parser.error("--divergence-correction is for --scheme implicit")
     options = {"slip_noise": args.slip_noise} if args.scheme == "explicit" else {}
     if args.scheme == "implicit":
         options = dict(divergence_correction=args.divergence_correction)
-        if args.slip_substeps is not None:
-            options["slip_substeps"] = args.slip_substeps
+    if args.scheme != "explicit" and args.slip_substeps is not None:
+        options["slip_substeps"] = args.slip_substeps
     est, exact = mean_area(args.kappa_b, args.kappa_s, args.dt, args.steps, args.seed, scheme=args.scheme, **options)
     print(f"<sigma A>/kT = {est.mean:.2f} ± {est.stderr:.2f} (tau_int = {est.tau_int:.1f} records) against the exact "
           f"{exact:.1f} ({(est.mean - exact) / est.stderr:+.1f} standard errors); {time.perf_counter() - start:.0f} s")

@@ -50,8 +50,8 @@ BAD = {
                                            "output.equilibration = 25: must be shorter than the run, "
                                            "time.steps × time.dt = 20 ns"),
     "averaged slip noise with the implicit step": ("[time]\nscheme = 'implicit'\nslip_noise = 'averaged'\n", (),
-                                                   "time.slip_noise = 'averaged': the implicit step has no averaged "
-                                                   "slip noise"),
+                                                   "time.slip_noise = 'averaged': is for time.scheme = 'explicit' "
+                                                   "(the implicit step has its own slip noise)"),
     "spring without dimers": ("[solutes]\ncount = 2\nspring_k = 5.0\n", (), "solutes.spring_k = 5: needs solutes.dimers = true"),
     "cut time without dimers": ("[solutes]\ncount = 2\ncut_time = 0.0\n", (), "solutes.cut_time = 0: needs solutes.dimers = true"),
     "grid too large for memory": ("[grid]\nN = 4096\n", (), "grid.N = 4096: the run needs about 20 TiB of memory "

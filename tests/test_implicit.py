@@ -125,14 +125,19 @@ def test_a_solve_that_misses_its_tolerance_stops_the_run_naming_both_settings(tm
     assert int(error.value.last_good.step) == 0  # the state before the first failed step
 
 
-def test_implicit_resume_is_bit_for_bit(tmp_path):
-    extra = ["--set", "time.scheme=implicit", "--set", "solutes.dimers=true", "--set", "solutes.count=4",
+def assert_resume_is_bit_for_bit(tmp_path, scheme):
+    """Stiff tiny dimers run 40 steps at once and 20 + 20 with a resume give the same run."""
+    extra = ["--set", f"time.scheme={scheme}", "--set", "solutes.dimers=true", "--set", "solutes.count=4",
              "--set", f"solutes.spring_k={K_STIFF}"]
     full, part = tmp_path / "full", tmp_path / "part"
     assert main(["run", str(TINY), "--out", str(full), "--quiet", *extra]) == 0
     assert main(["run", str(TINY), "--out", str(part), "--quiet", "--set", "time.steps=20", *extra]) == 0
     assert main(["resume", str(part), "--steps", "20", "--quiet"]) == 0
     _assert_same_run(full, part)
+
+
+def test_implicit_resume_is_bit_for_bit(tmp_path):
+    assert_resume_is_bit_for_bit(tmp_path, "implicit")
 
 
 def test_automatic_slip_substeps_are_the_fewest_that_meet_the_noise_bound():

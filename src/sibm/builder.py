@@ -136,6 +136,9 @@ def build(config: RunConfig) -> Simulation:
     if cfg.time.scheme == "mc":
         options = dict(step_size=cfg.mc.step_size, leapfrog_steps=cfg.mc.leapfrog_steps, jitter=cfg.mc.jitter,
                        solute_step_size=cfg.mc.solute_step_size, dilation_step=cfg.mc.dilation_step, X=X0)
+    if cfg.time.scheme == "multirate":
+        options = dict(slip_substeps=cfg.multirate.slip_substeps, X=X0, fluid_solve=cfg.solves,
+                       tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations)
     if cfg.time.scheme == "implicit":
         options = dict(tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
                        slip_substeps=cfg.implicit.slip_substeps, divergence_correction=cfg.implicit.divergence_correction,
@@ -196,7 +199,7 @@ def _observers(cfg: RunConfig, system: ImmersedSystem) -> tuple:
         if system.n_solutes:
             out.append(Observer("solute_density", lambda st, s: number_density(
                 st.system.split(s.X).solutes, centroid(st.system.split(s.X).membrane), cfg.grid.L, c)))
-    if cfg.time.scheme == "implicit":
+    if cfg.solves:
         out += [Observer("solver_iterations", lambda st, s: s.solver.iterations),
                 Observer("solver_residual", lambda st, s: s.solver.residual)]
     if cfg.confinement.kind == "sphere":  # the interaction term is the well (4.8)
@@ -228,6 +231,6 @@ def _guards(cfg: RunConfig, system: ImmersedSystem, center, cells) -> tuple:
         guards.append(inverted_triangle_guard())
     if cells is not None:
         guards.append(cell_overflow_guard(cells))
-    if cfg.time.scheme == "implicit":
+    if cfg.solves:
         guards.append(solver_guard(cfg.implicit.tolerance, cfg.implicit.max_iterations))
     return tuple(guards)

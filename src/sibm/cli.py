@@ -201,6 +201,8 @@ def _check(args):
         return _check_monte_carlo(sim, state, args.probe_steps) if confined else EXIT_UNSTABLE
     if config.time.scheme == "implicit" and sim.system.terms:
         return _check_implicit(sim, state, args.probe_steps) if confined else EXIT_UNSTABLE
+    if config.time.scheme == "multirate" and sim.system.terms:
+        return _check_multirate(sim, state, args.probe_steps) if confined else EXIT_UNSTABLE
     if not sim.system.terms:
         print("stability: no forces, the fluid integrator is unconditionally stable")
         return EXIT_OK if confined else EXIT_UNSTABLE
@@ -288,6 +290,55 @@ def _check_implicit(sim, state, probe_steps: int) -> int:
     print(f"implicit: GMRES iterations per step over a thermal probe of {probe_steps} steps: mean {np.mean(its):.1f}, "
           f"median {np.median(its):g}, max {np.max(its)}; largest relative residual {np.max(result.records['residual']):.2g}")
     stable = margins("after the probe", result.state.X) and stable
+    return EXIT_OK if stable else EXIT_UNSTABLE
+
+
+def _check_multirate(sim, state, probe_steps: int) -> int:
+    """The stiffness the multirate step absorbs (the explicit limit), δt μ of its slip substeps
+    (μ the fastest slip rate) at the initial configuration and after a thermal probe, and, with
+    the fluid solve, its margins and GMRES iterations; exit 3 when the probe stops, δt μ ≥ 2 (the
+    explicit substeps' limit) or a fluid margin passes ``IMPLICIT_SADDLE_LIMIT``."""
+    import numpy as np
+
+    from sibm.integrator import make_stepper
+    from sibm.run import BlockRunner, DivergenceError
+    from sibm.stability import estimate_stability, fastest_slip_rate, implicit_margins
+
+    st, cfg = sim.stepper, sim.config
+    delta = st.dt / st.slip_substeps
+    explicit = estimate_stability(make_stepper(st.fluid, st.system, st.dt, "explicit"), sim.X0)
+    fluid = (f"the fluid with the midpoint solve (GMRES to {st.tolerance:g} in at most {st.max_iterations} iterations)"
+             if st.fluid_solve else "the explicit fluid")
+    print(f"multirate: {fluid} over dt = {st.dt:g} ns and {st.slip_substeps} slip substeps of {delta:g} ns; "
+          f"the explicit step would need: {_rate_limit(explicit)}")
+
+    def rate(where, X):
+        a = delta * fastest_slip_rate(st.system, X)
+        ok = a < 2.0
+        print(f"multirate: slip substep dt mu = {a:.3g} {where}: "
+              + ("stable" if ok else "UNSTABLE: at or above 2 (raise multirate.slip_substeps)"))
+        if ok and st.fluid_solve:
+            m = implicit_margins(st, X)
+            ok = m.fluid_smallest > IMPLICIT_SADDLE_LIMIT
+            print(f"multirate: eigenvalues of ½a of the fluid solve {where}: [{m.fluid_smallest:.3g}, {m.fluid_largest:.3g}]"
+                  + ("" if ok else f": UNSTABLE: below {IMPLICIT_SADDLE_LIMIT:g} (lower time.dt)"))
+        return ok
+
+    stable = rate("at the initial configuration", sim.X0)
+    if not (cfg.fluid.thermal and probe_steps > 0):
+        return EXIT_OK if stable else EXIT_UNSTABLE
+    observe = (lambda s_, s: {"iterations": s.solver.iterations}) if st.fluid_solve else (lambda s_, s: {})
+    runner = BlockRunner(st, sim.key, observe, 1, sim.status, sim.messages, record_after=True)
+    try:
+        result = runner(state, probe_steps)
+    except DivergenceError as error:
+        print(f"multirate: UNSTABLE: a thermal probe of {probe_steps} steps stopped: {error}")
+        return EXIT_UNSTABLE
+    if st.fluid_solve:
+        its = result.records["iterations"]
+        print(f"multirate: GMRES iterations per step over a thermal probe of {probe_steps} steps: mean "
+              f"{np.mean(its):.1f}, max {np.max(its)}")
+    stable = rate(f"after a thermal probe of {probe_steps} steps", result.state.X) and stable
     return EXIT_OK if stable else EXIT_UNSTABLE
 
 

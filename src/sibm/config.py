@@ -49,15 +49,16 @@ class GridConfig(_Section):
 class TimeConfig(_Section):
     dt: float = Field(units.TIME_STEP, gt=0, description="time step Δt, ns; (3.52)")
     steps: Int64 = Field(2000, ge=1, description="number of time steps, a multiple of output.every")
-    scheme: Literal["explicit", "implicit", "mc"] = Field(
-        "explicit", description="'explicit': the SIBM step (3.55)–(3.62) (docs/coupling.md); 'implicit': the same "
-        "step with the midpoint forces of the linearized energy, stable for stiff membranes (docs/implicit.md); "
+    scheme: Literal["explicit", "multirate", "implicit", "mc"] = Field(
+        "explicit", description="'explicit': the SIBM step (3.55)–(3.62) (docs/coupling.md); 'multirate': the fluid "
+        "step over Δt with the slip in explicit substeps, for stiff membranes (docs/multirate.md); 'implicit': the "
+        "step with the midpoint forces of the linearized energy, experimental (docs/implicit.md); "
         "'mc': exact Monte Carlo samples of exp(−Ẽ/k_BT), no fluid, one HMC move and, with a membrane, one dilation move per step (docs/mc.md)")
     slip_noise: Literal["independent", "averaged"] = Field(
         "independent", description="the Lagrangian noise 𝒩 of (3.62) in the explicit step: 'independent', a fresh draw "
         "each step (the paper); 'averaged', (𝒩ⁿ + 𝒩ⁿ⁺¹)/2 of consecutive draws (Leimkuhler–Matthews), which samples a "
         "harmonic slip mode exactly at any stable Δt instead of overheating stiff modes by 1/(1 − a/2) (docs/stability.md); "
-        "not for 'implicit'; 'mc' has no dynamics and does not use it")
+        "not for 'implicit' ('multirate' always averages its slip substeps' noise); 'mc' has no dynamics and does not use it")
 
 
 class FluidConfig(_Section):
@@ -131,8 +132,9 @@ class MonteCarloConfig(_Section):
 
 
 class ImplicitConfig(_Section):
-    tolerance: float = Field(1e-6, gt=0, lt=1, description="relative residual ‖b − Ax‖/‖b‖ the implicit step's "
-                             "GMRES solves must reach; a step that does not stops the run (docs/implicit.md)")
+    tolerance: float = Field(1e-6, gt=0, lt=1, description="relative residual ‖b − Ax‖/‖b‖ the GMRES solves of the "
+                             "implicit step (and of multirate.fluid_solve) must reach; a step that does not stops "
+                             "the run (docs/implicit.md)")
     max_iterations: Int64 = Field(200, ge=1, le=2000, description="GMRES iterations allowed per solve (each one "
                                   "Hessian–vector product, and one fluid solve in the fluid channel's)")
     slip_substeps: Optional[Int64] = Field(None, ge=1, le=10000, description="slip substeps per step; default: the "
@@ -144,6 +146,18 @@ class ImplicitConfig(_Section):
                                         "configuration-dependent effective mobility (I + ½δtΥ⁻¹H)⁻¹Υ⁻¹, by a random finite "
                                         "difference (two more solves per substep); removes the linearized step's lost "
                                         "entropic push in the slip channel (docs/implicit.md); experimental")
+
+
+class MultirateConfig(_Section):
+    slip_substeps: Optional[Int64] = Field(None, ge=2, le=100000, description="slip substeps per step, even; default: "
+                                           "the fewest that keep δt μ ≤ 1 for the slip's fastest rate μ at the initial "
+                                           "positions (docs/multirate.md); `sibm check` prints the number and δt μ after "
+                                           "a thermal probe")
+    fluid_solve: Optional[bool] = Field(None, description="the fluid part of the step with the midpoint force of the "
+                                        "linearized energy, solved by GMRES to implicit.tolerance in at most "
+                                        "implicit.max_iterations iterations (docs/multirate.md); default: true for "
+                                        "membrane.slip = 'normal' (only the fluid moves the stiff in-plane modes), false "
+                                        "otherwise")
 
 
 class OutputConfig(_Section):
@@ -173,9 +187,19 @@ class RunConfig(_Section):
     solutes: SolutesConfig = SolutesConfig()
     confinement: ConfinementConfig = ConfinementConfig()
     mc: MonteCarloConfig = MonteCarloConfig()
+    multirate: MultirateConfig = MultirateConfig()
     implicit: ImplicitConfig = ImplicitConfig()
     output: OutputConfig = OutputConfig()
     run: ReplicaConfig = ReplicaConfig()
+
+    @property
+    def solves(self) -> bool:
+        """The step solves linear systems (its state carries solver statistics): time.scheme =
+        'implicit', or 'multirate' with multirate.fluid_solve (its default: normal slip)."""
+        if self.time.scheme == "multirate":
+            fluid_solve = self.multirate.fluid_solve
+            return self.membrane.enabled and self.membrane.slip == "normal" if fluid_solve is None else fluid_solve
+        return self.time.scheme == "implicit"
 
     @property
     def h(self) -> float:
@@ -221,15 +245,18 @@ class RunConfig(_Section):
         for key, is_set in (("spring_k", sol.spring_k > 0), ("cut_time", sol.cut_time is not None)):
             if is_set and not sol.dimers:
                 raise ValueError(f"solutes.{key} = {getattr(sol, key):g}: needs solutes.dimers = true")
-        if self.time.slip_noise != "independent" and self.time.scheme == "implicit":
-            raise ValueError(f"time.slip_noise = {self.time.slip_noise!r}: the implicit step has no averaged slip noise; "
-                             "use it with time.scheme = 'explicit'")
+        if self.time.slip_noise != "independent" and self.time.scheme in ("implicit", "multirate"):
+            raise ValueError(f"time.slip_noise = {self.time.slip_noise!r}: is for time.scheme = 'explicit' (the "
+                             f"{self.time.scheme} step has its own slip noise)")
         if self.time.scheme == "mc":
             if not self.fluid.thermal:
                 raise ValueError("time.scheme = 'mc': samples the thermal equilibrium, needs fluid.thermal = true")
             if self.membrane.enabled and self.membrane.scale_entropy_correction and sol.count == 0:
                 raise ValueError("time.scheme = 'mc' with membrane.scale_entropy_correction and solutes.count = 0: "
                                  "no equilibrium (the corrected membrane collapses without solutes, docs/theory.md)")
+        substeps = self.multirate.slip_substeps
+        if substeps is not None and substeps % 2:
+            raise ValueError(f"multirate.slip_substeps = {substeps}: must be even (the fluid acts at the middle substep)")
         if self.membrane.gamma is not None and self.membrane.permeability is not None:
             raise ValueError(f"membrane.gamma = {self.membrane.gamma:g} and membrane.permeability = "
                              f"{self.membrane.permeability:g}: give one of the two")

@@ -184,50 +184,26 @@ def automatic_slip_substeps(system: ImmersedSystem, X, kT: float, dt: float, ker
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
-class ImplicitStepper(ExplicitStepper):
-    """The split linearly implicit θ = ½ step (docs/implicit.md). The step is the fluid channel
-    over Δt followed by the slip channel in ``slip_substeps`` substeps of δt = Δt/``slip_substeps``
-    (a config's default: :func:`automatic_slip_substeps`);
-    in each part the force held over the (sub)step is the midpoint force of the linearized energy,
-    F* = F(X) − ½ H(X) ΔX (H the Hessian of Ẽ), which gives
+class FluidSolveStepper(ExplicitStepper):
+    """The fluid channel with the midpoint force of the linearized energy, shared by the implicit
+    and the multirate steps (docs/implicit.md): with b = Γ[Ωⁿ] the explicit (3.58)–(3.60)
+    displacement under the force F held over Δt and M_f its response to forces,
 
-        fluid:  (I + ½ Δt M_f H) ΔX = Γ[Ωⁿ]                  (the explicit (3.58)–(3.60), M_f = its
-                                                              response to forces), û^{n+1} with F*;
-        slip:   (I + ½ δt Υ⁻¹ H) ΔX = δt Υ⁻¹ F + √(2k_BT δt Υ⁻¹) 𝒩.
+        (I + ½ Δt M_f H) ΔX = b,   û^{n+1} with F* = F − ½ H ΔX in place of F,
 
-    Each is solved by GMRES to the relative residual ``tolerance`` in at most ``max_iterations``
-    iterations. For a quadratic energy and constant mobility each part leaves exp(−Ẽ/k_BT)
-    invariant at any step, and so does their composition; the explicit step only as Δt → 0. The
-    slip is substepped because the linearized step is singular where ½ δt Υ⁻¹ H has an eigenvalue
-    −1, and a thermal membrane's Hessian has negative directions (docs/implicit.md)."""
+    solved by GMRES to the relative residual ``tolerance`` in at most ``max_iterations``
+    iterations; the state carries the :class:`SolverStats`."""
 
-    scheme: ClassVar[str] = "implicit"
     tolerance: float = _static(default=TOLERANCE)
     max_iterations: int = _static(default=MAX_ITERATIONS)
-    slip_substeps: int = _static(default=1)
-    divergence_correction: bool = _static(default=False)
 
-    @classmethod
-    def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, tolerance: float = TOLERANCE,
-               max_iterations: int = MAX_ITERATIONS, slip_substeps: Optional[int] = None, X=None,
-               divergence_correction: bool = False):
-        """The step at Δt = ``dt``; without ``slip_substeps``, :func:`automatic_slip_substeps` at
-        ``X`` (required then). ``divergence_correction`` adds k_BT δt ∇·M_eff to each slip
-        substep (:meth:`slip_divergence`; experimental, docs/implicit.md)."""
-        if slip_substeps is None:
-            if X is None:
-                raise ValueError("ImplicitStepper.create: give slip_substeps, or X for the automatic number")
-            kT = fluid.kT if fluid.thermal else 0.0
-            slip_substeps = automatic_slip_substeps(system, X, kT, dt, fluid.kernel_width)
+    @staticmethod
+    def check_solver(tolerance, max_iterations):
+        """A ValueError naming a tolerance outside (0, 1) or a non-positive iteration count."""
         if not (np.isfinite(tolerance) and 0 < tolerance < 1):
             raise ValueError(f"tolerance = {tolerance!r}: must be in (0, 1)")
-        for name, value in (("max_iterations", max_iterations), ("slip_substeps", slip_substeps)):
-            if int(value) != value or value < 1:
-                raise ValueError(f"{name} = {value!r}: must be a positive integer")
-        explicit = ExplicitStepper.create(fluid, system, dt)
-        return cls(fluid, explicit.dt, explicit.coefficients, system, tolerance=float(tolerance),
-                   max_iterations=int(max_iterations), slip_substeps=int(slip_substeps),
-                   divergence_correction=bool(divergence_correction))
+        if int(max_iterations) != max_iterations or max_iterations < 1:
+            raise ValueError(f"max_iterations = {max_iterations!r}: must be a positive integer")
 
     def init(self, X, u_hat=None) -> State:
         zero, zero_int = jnp.zeros((), jnp.float64), jnp.zeros((), jnp.int64)  # not weakly typed: as step returns
@@ -251,6 +227,62 @@ class ImplicitStepper(ExplicitStepper):
     def _solve(self, mobility, minus_hessian, b):
         """ΔX of (I + ½ mobility H) ΔX = b (``mobility`` already times the (sub)step)."""
         return gmres(lambda v: v - 0.5 * mobility(minus_hessian(v)), b, self.tolerance, self.max_iterations)
+
+    def midpoint_fluid_update(self, u_hat, key, F, minus_hessian, stencil):
+        """(û^{n+1}, ΔX, the solve's info) of the fluid channel above, with the forces ``F`` and
+        the Hessian product ``minus_hessian`` (v ↦ −Hv)."""
+        u_next, dX_fluid = self.fluid_update(u_hat, key, F, stencil)
+        dX, info = self._solve(self.fluid_mobility(stencil), minus_hessian, dX_fluid)
+        du, _ = self.point_force_response(stencil, 0.5 * minus_hessian(dX))  # of F* − F
+        return u_next + du, dX, info
+
+    def solver_stats(self, state: State, iterations, residual) -> SolverStats:
+        """The step's :class:`SolverStats`, its failures counted on from ``state``'s."""
+        previous = state.solver if state.solver is not None else self.init(state.X).solver
+        return SolverStats(iterations, residual, previous.failures + ~(residual <= self.tolerance))  # NaN fails
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class ImplicitStepper(FluidSolveStepper):
+    """The split linearly implicit θ = ½ step (docs/implicit.md). The step is the fluid channel
+    over Δt (:class:`FluidSolveStepper`) followed by the slip channel in ``slip_substeps``
+    substeps of δt = Δt/``slip_substeps`` (a config's default: :func:`automatic_slip_substeps`);
+    in each part the force held over the (sub)step is the midpoint force of the linearized energy,
+    F* = F(X) − ½ H(X) ΔX (H the Hessian of Ẽ), which gives
+
+        fluid:  (I + ½ Δt M_f H) ΔX = Γ[Ωⁿ]                  (the explicit (3.58)–(3.60), M_f = its
+                                                              response to forces), û^{n+1} with F*;
+        slip:   (I + ½ δt Υ⁻¹ H) ΔX = δt Υ⁻¹ F + √(2k_BT δt Υ⁻¹) 𝒩.
+
+    Each is solved by GMRES. For a quadratic energy and constant mobility each part leaves
+    exp(−Ẽ/k_BT) invariant at any step, and so does their composition; the explicit step only as
+    Δt → 0. The slip is substepped because the linearized step is singular where ½ δt Υ⁻¹ H has an
+    eigenvalue −1, and a thermal membrane's Hessian has negative directions (docs/implicit.md)."""
+
+    scheme: ClassVar[str] = "implicit"
+    slip_substeps: int = _static(default=1)
+    divergence_correction: bool = _static(default=False)
+
+    @classmethod
+    def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, tolerance: float = TOLERANCE,
+               max_iterations: int = MAX_ITERATIONS, slip_substeps: Optional[int] = None, X=None,
+               divergence_correction: bool = False):
+        """The step at Δt = ``dt``; without ``slip_substeps``, :func:`automatic_slip_substeps` at
+        ``X`` (required then). ``divergence_correction`` adds k_BT δt ∇·M_eff to each slip
+        substep (:meth:`slip_divergence`; experimental, docs/implicit.md)."""
+        if slip_substeps is None:
+            if X is None:
+                raise ValueError("ImplicitStepper.create: give slip_substeps, or X for the automatic number")
+            kT = fluid.kT if fluid.thermal else 0.0
+            slip_substeps = automatic_slip_substeps(system, X, kT, dt, fluid.kernel_width)
+        cls.check_solver(tolerance, max_iterations)
+        if int(slip_substeps) != slip_substeps or slip_substeps < 1:
+            raise ValueError(f"slip_substeps = {slip_substeps!r}: must be a positive integer")
+        explicit = ExplicitStepper.create(fluid, system, dt)
+        return cls(fluid, explicit.dt, explicit.coefficients, system, tolerance=float(tolerance),
+                   max_iterations=int(max_iterations), slip_substeps=int(slip_substeps),
+                   divergence_correction=bool(divergence_correction))
 
     def slip_divergence(self, X, t, key, delta):
         """k_BT δt ∇_X·M_eff(X) by a random finite difference (k_BT/ε)[v(X + ½εη) − v(X − ½εη)],
@@ -277,9 +309,7 @@ class ImplicitStepper(ExplicitStepper):
         stencil = make_stencil(state.X, grid, self.fluid.kernel_width)
         F, minus_hessian = self.linearized_forces(state.X, t)
         key_fluid, key_points = jax.random.split(key)
-        u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F, stencil)
-        dX, fluid_info = self._solve(self.fluid_mobility(stencil), minus_hessian, dX_fluid)
-        du, _ = self.point_force_response(stencil, 0.5 * minus_hessian(dX))  # of F* − F
+        u_next, dX, fluid_info = self.midpoint_fluid_update(state.u_hat, key_fluid, F, minus_hessian, stencil)
 
         def slip_substep(j, carry):
             X, iterations, worst = carry
@@ -295,11 +325,99 @@ class ImplicitStepper(ExplicitStepper):
 
         X, iterations, residual = jax.lax.fori_loop(
             0, n_sub, slip_substep, (state.X + dX, fluid_info.iterations, fluid_info.residual))
-        previous = state.solver if state.solver is not None else self.init(state.X).solver
-        stats = SolverStats(iterations, residual,
-                            previous.failures + ~(residual <= self.tolerance))  # NaN counts as a failure
-        return State(u_next + du, X, state.step + 1, stats)
+        return State(u_next, X, state.step + 1, self.solver_stats(state, iterations, residual))
 
+
+SLIP_RATE_STEP = 1.0
+"""The automatic multirate substep keeps δt μ at most this, half the explicit limit 2, for the
+slip's fastest rate μ at the initial positions (docs/multirate.md)."""
+
+
+def multirate_slip_substeps(system: ImmersedSystem, X, dt: float) -> int:
+    """The smallest even n with (Δt/n) μ ≤ ``SLIP_RATE_STEP``, μ from
+    :func:`sibm.stability.fastest_slip_rate` at X (at least 2)."""
+    from sibm.stability import fastest_slip_rate
+
+    needed = dt * fastest_slip_rate(system, X) / SLIP_RATE_STEP
+    return max(2, 2 * int(np.ceil(needed / 2)))
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class MultirateStepper(FluidSolveStepper):
+    """The fluid step over Δt with the slip subcycled explicitly (docs/multirate.md). From (ûⁿ, Xⁿ),
+    with δt = Δt/n (n = ``slip_substeps``, even):
+
+        slip, j = 0 … n/2 − 1:   X_{j+1} = X_j + δt Υ⁻¹F(X_j) + √(2k_BT δt Υ⁻¹) (𝒩_j + 𝒩_{j+1})/2
+        fluid:                    û^{n+1}, ΔX_f of (3.52)–(3.60) at X_{n/2} with the force F̄ held over
+                                  Δt, F̄ the mean of F(X_j) over the first half;  X_{n/2} += ΔX_f
+        slip, j = n/2 … n − 1:    as above.
+
+    The slip noise is averaged over consecutive draws (Leimkuhler–Matthews), chained across steps:
+    𝒩_n of step n is 𝒩_0 of step n + 1. With ``fluid_solve`` the fluid part is the midpoint
+    solve of :class:`FluidSolveStepper` (for normal slip, whose in-plane modes only the fluid
+    moves); without, the explicit (3.58)–(3.60)."""
+
+    scheme: ClassVar[str] = "multirate"
+    slip_substeps: int = _static(default=2)
+    fluid_solve: bool = _static(default=False)
+
+    @classmethod
+    def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, slip_substeps: Optional[int] = None, X=None,
+               fluid_solve: Optional[bool] = None, tolerance: float = TOLERANCE, max_iterations: int = MAX_ITERATIONS):
+        """The step at Δt = ``dt``; without ``slip_substeps``, :func:`multirate_slip_substeps` at
+        ``X`` (required then); ``fluid_solve`` by default for normal slip only."""
+        if slip_substeps is None:
+            if X is None:
+                raise ValueError("MultirateStepper.create: give slip_substeps, or X for the automatic number")
+            slip_substeps = multirate_slip_substeps(system, X, dt)
+        if int(slip_substeps) != slip_substeps or slip_substeps < 2 or slip_substeps % 2:
+            raise ValueError(f"slip_substeps = {slip_substeps!r}: must be an even integer ≥ 2")
+        cls.check_solver(tolerance, max_iterations)
+        explicit = ExplicitStepper.create(fluid, system, dt)
+        return cls(fluid, explicit.dt, explicit.coefficients, system, tolerance=float(tolerance),
+                   max_iterations=int(max_iterations), slip_substeps=int(slip_substeps),
+                   fluid_solve=system.slip == "normal" if fluid_solve is None else bool(fluid_solve))
+
+    def init(self, X, u_hat=None) -> State:
+        return super().init(X, u_hat) if self.fluid_solve else ExplicitStepper.init(self, X, u_hat)
+
+    def _slip_substeps(self, X, xi, keys, t, delta):
+        """Explicit slip substeps with averaged noise, one per key (the key of the next draw);
+        returns (X, the last draw, the sum of the forces)."""
+        def substep(carry, key):
+            X, xi, F_sum = carry
+            F = self.system.forces(X, t)
+            xi_next = jax.random.normal(key, X.shape)
+            X, _ = self.slip_update(X, 0.5 * (xi + xi_next), F, delta, base=X)
+            return (X, xi_next, F_sum + F), None
+
+        (X, xi, F_sum), _ = jax.lax.scan(substep, (X, xi, jnp.zeros_like(X)), keys)
+        return X, xi, F_sum
+
+    def step(self, state: State, key, next_key=None) -> State:
+        """One multirate step with the key of this step and the next (whose first slip draw ends
+        this step's last substep)."""
+        if next_key is None:
+            raise ValueError("the multirate step needs the next step's key (sibm.integrator.advance passes it)")
+        n, t = self.slip_substeps, state.step * self.dt
+        delta = self.dt / n
+        key_fluid, key_points = jax.random.split(key)
+        draws = jax.vmap(lambda j: jax.random.fold_in(key_points, j))(jnp.arange(1, n))
+        draws = jnp.concatenate([draws, jax.random.fold_in(jax.random.split(next_key)[1], 0)[None]])
+        xi = jax.random.normal(jax.random.fold_in(key_points, 0), state.X.shape)
+        X, xi, F_sum = self._slip_substeps(state.X, xi, draws[: n // 2], t, delta)
+        stencil = make_stencil(X, self.fluid.grid, self.fluid.kernel_width)
+        F_mean = F_sum / (n // 2)
+        solver = None
+        if self.fluid_solve:
+            _, minus_hessian = self.linearized_forces(X, t)
+            u_next, dX_fluid, info = self.midpoint_fluid_update(state.u_hat, key_fluid, F_mean, minus_hessian, stencil)
+            solver = self.solver_stats(state, info.iterations, info.residual)
+        else:
+            u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F_mean, stencil)
+        X, _, _ = self._slip_substeps(X + dX_fluid, xi, draws[n // 2:], t, delta)
+        return State(u_next, X, state.step + 1, solver)
 
 def schemes() -> dict:
     """``time.scheme`` → the stepper class; each has ``scheme``, ``create(fluid, system, dt, **options)``,
@@ -307,7 +425,7 @@ def schemes() -> dict:
     (which builds on this module, hence imported here, when asked for)."""
     from sibm.mc import MonteCarloStepper
 
-    return {cls.scheme: cls for cls in (ExplicitStepper, ImplicitStepper, MonteCarloStepper)}
+    return {cls.scheme: cls for cls in (ExplicitStepper, ImplicitStepper, MultirateStepper, MonteCarloStepper)}
 
 
 def make_stepper(fluid: Fluid, system: ImmersedSystem, dt: float, scheme: str = "explicit", **options):

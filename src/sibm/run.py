@@ -77,11 +77,12 @@ def cell_overflow_guard(cells: CellGrid) -> Guard:
 
 
 def solver_guard(tolerance: float, max_iterations: int) -> Guard:
-    """A step of the implicit scheme whose linear solve missed its tolerance (counted in the
+    """A step whose linear solve missed its tolerance (implicit, or multirate's fluid solve; counted in the
     state's :class:`sibm.integrator.SolverStats` since it was made, so no step goes unseen)."""
-    return Guard(f"the implicit step's linear solve did not converge (relative residual above implicit.tolerance = "
+    return Guard(f"the step's linear solve did not converge (relative residual above implicit.tolerance = "
                  f"{tolerance:g} after implicit.max_iterations = {max_iterations} GMRES iterations; raise "
-                 "implicit.max_iterations or implicit.slip_substeps, docs/implicit.md)",
+                 "implicit.max_iterations, or implicit.slip_substeps for the implicit step, or lower time.dt; "
+                 "docs/implicit.md)",
                  lambda system, s: s.solver.failures > 0)
 
 

@@ -186,3 +186,21 @@ def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_
                                      return_eigenvectors=False)[0])) for w in ("SR", "LR")]
     return ImplicitMargins(fluid_ends[0], fluid_ends[1], slip_ends[0], slip_ends[1])
 
+
+
+def fastest_slip_rate(system, X, t: float = 0.0, tolerance: float = 1e-3) -> float:
+    """μ = the largest eigenvalue modulus of Υ⁻¹H(X) (H the Hessian of Ẽ, Υ⁻¹ the isotropic slip
+    mobility of every point, also for normal slip, which tilts into the stiff in-plane modes once
+    the membrane is rough; docs/multirate.md), by ARPACK on the symmetric B H B, B = (Υ⁻¹)^½."""
+    from scipy.sparse.linalg import LinearOperator, eigsh
+
+    X = jnp.asarray(X)
+    shape, n = X.shape, X.size
+    _, minus_hessian = jax.linearize(lambda Y: system.forces(Y, t), X)
+    root = jnp.sqrt(system.mobility)[:, None]
+    op = jax.jit(lambda v: -(root * minus_hessian(root * v.reshape(shape))).reshape(-1))
+    if n <= DENSE_MARGINS:
+        return float(np.abs(np.linalg.eigvalsh(np.asarray(jax.vmap(op)(jnp.eye(n))))).max())
+    matvec = LinearOperator((n, n), matvec=lambda v: np.asarray(op(jnp.asarray(v, dtype=jnp.float64))), dtype=np.float64)
+    start = np.random.default_rng(0).normal(size=n)
+    return float(abs(eigsh(matvec, k=1, which="LM", tol=tolerance, v0=start, return_eigenvectors=False)[0]))
