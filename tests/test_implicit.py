@@ -41,7 +41,7 @@ def test_gmres_solves_a_nonsymmetric_system_and_reports_its_iterations():
     assert int(zero.iterations) == 0 and float(zero.residual) == 0.0 and not np.any(np.asarray(x0))
 
 
-K_STIFF = 1e8  # amu ns⁻²: the relative coordinate relaxes at 2K/γ = 17.7 /ns, explicit needs Δt < 0.11 ns
+K_STIFF = 1e8  # amu ns⁻²: the relative coordinate relaxes at 2K/γ = 22.9 /ns, explicit needs Δt < 0.087 ns
 
 
 def _stiff_dimers(scheme, **implicit):
@@ -65,7 +65,7 @@ def _dimer_records(config, steps):
 
 def test_quadratic_energy_has_its_exact_law_at_a_step_the_explicit_scheme_cannot_take():
     """Zero-rest-length springs (3.12) are quadratic and the solutes' slip mobility constant:
-    with one slip substep (a = 2KΔt/γ = 17.7) the θ = ½ step keeps ⟨|r|²⟩ = 3k_BT/K, the fluid's
+    with one slip substep (a = 2KΔt/γ = 22.9) the θ = ½ step keeps ⟨|r|²⟩ = 3k_BT/K, the fluid's
     temperature (4.5) and its modal temperatures (4.7), while the explicit step flies apart."""
     sim, rec = _dimer_records(_stiff_dimers("explicit"), 400)
     kT = sim.config.kT

@@ -6,17 +6,20 @@ import numpy as np
 import pytest
 
 from sibm.builder import build
-from sibm.config import parse_config
+from sibm.cli import EXIT_UNSTABLE, main
+from sibm.config import load_config, parse_config
 from sibm.grid import in_K, unique_mode_mask
 from sibm.integrator import SLIP_RATE_STEP, MultirateStepper
+from sibm.run import DivergenceError
 from sibm.stability import fastest_slip_rate
 from sibm.statistics import mean_stderr
 
+from test_cli import TINY
 from test_implicit import K_STIFF, _dimer_records, _stiff_dimers, assert_resume_is_bit_for_bit
 
 
 def test_quadratic_energy_has_its_exact_law_at_a_step_the_explicit_scheme_cannot_take():
-    """Zero-rest-length springs (3.12), 2KΔt/γ = 17.7 at Δt = 1 ns: the slip substeps with the
+    """Zero-rest-length springs (3.12), 2KΔt/γ = 22.9 at Δt = 1 ns: the slip substeps with the
     averaged noise keep ⟨|r|²⟩ = 3k_BT/K, and the fluid its temperature (4.5) and its modal
     temperatures (4.7). (The explicit step flies apart here: test_implicit.)"""
     sim, rec = _dimer_records(_stiff_dimers("multirate"), 4000)
@@ -59,3 +62,27 @@ def test_multirate_resume_is_bit_for_bit(tmp_path):
     """The averaged noise chains the last substep of step n to the first draw of step n + 1, which
     a resumed run draws again from the step's key."""
     assert_resume_is_bit_for_bit(tmp_path, "multirate")
+
+
+def test_a_failed_fluid_solve_stops_the_run_naming_both_settings():
+    config = load_config(TINY, ["time.scheme=multirate", "multirate.fluid_solve=true", "solutes.dimers=true",
+                                "solutes.count=4", f"solutes.spring_k={K_STIFF}", "implicit.tolerance=1e-12",
+                                "implicit.max_iterations=1"])
+    assert config.solves
+    with pytest.raises(DivergenceError) as error:
+        _dimer_records(config, 10)
+    message = str(error.value)
+    assert "implicit.tolerance = 1e-12" in message and "implicit.max_iterations = 1 " in message
+    assert int(error.value.last_good.step) == 0
+
+
+def test_check_reports_the_substeps_rate_and_refuses_too_few_substeps(capsys):
+    stiff = ["--set", "time.scheme=multirate", "--set", "solutes.dimers=true", "--set", "solutes.count=4",
+             "--set", f"solutes.spring_k={K_STIFF}", "--probe-steps", "5"]
+    assert main(["check", str(TINY), *stiff]) == 0
+    out = capsys.readouterr().out
+    assert "multirate: the explicit fluid over dt = 1 ns and 24 slip substeps" in out, out
+    assert out.count("multirate: slip substep dt mu = ") == 2 and "UNSTABLE" not in out, out
+    # 2 substeps: δt μ = 11.5, beyond the explicit substeps' limit 2
+    assert main(["check", str(TINY), *stiff, "--set", "multirate.slip_substeps=2"]) == EXIT_UNSTABLE
+    assert "UNSTABLE: at or above 2 (raise multirate.slip_substeps)" in capsys.readouterr().out
