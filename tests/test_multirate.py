@@ -2,6 +2,8 @@
 where the explicit step diverges, the fluid's temperature under it, the automatic number of slip
 substeps, the config's checks, and resume bit for bit."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from sibm.cli import EXIT_UNSTABLE, main
 from sibm.config import load_config, parse_config
 from sibm.grid import in_K, unique_mode_mask
 from sibm.integrator import SLIP_RATE_STEP, MultirateStepper
+from sibm.mesh import vertex_normals
 from sibm.run import DivergenceError
 from sibm.stability import fastest_slip_rate
 from sibm.statistics import mean_stderr
@@ -45,7 +48,8 @@ def test_automatic_slip_substeps_keep_the_fastest_slip_rate_step_at_one():
     mu = fastest_slip_rate(sim.system, sim.X0)
     np.testing.assert_allclose(mu, 2 * K_STIFF * mobility, rtol=1e-6)
     n = sim.stepper.slip_substeps
-    assert n % 2 == 0 and mu / n <= SLIP_RATE_STEP < mu / (n - 2), (mu, n)
+    step = SLIP_RATE_STEP["isotropic"]
+    assert n % 2 == 0 and mu / n <= step < mu / (n - 2), (mu, n)
 
 
 def test_bad_multirate_settings_are_refused_by_name():
@@ -86,3 +90,26 @@ def test_check_reports_the_substeps_rate_and_refuses_too_few_substeps(capsys):
     # 2 substeps: δt μ = 11.5, beyond the explicit substeps' limit 2
     assert main(["check", str(TINY), *stiff, "--set", "multirate.slip_substeps=2"]) == EXIT_UNSTABLE
     assert "UNSTABLE: at or above 2 (raise multirate.slip_substeps)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("slip", ["isotropic", "normal"])
+def test_fastest_slip_rate_is_the_largest_eigenvalue_of_the_slip_mobility_times_the_hessian(slip):
+    """Against the dense Υ⁻¹H on a rough 12-vertex membrane with Table 2's κ_s, Υ⁻¹ = (1/γ) n nᵀ
+    per vertex for normal slip (the normals at the rough positions); ARPACK as for a real vesicle."""
+    config = parse_config({"grid": {"N": 8, "L": 100.0}, "time": {"scheme": "multirate", "steps": 10},
+                           "membrane": {"enabled": True, "subdivisions": 0, "radius": 20.0, "kappa_s": 2.6e8,
+                                        "kappa_b": 5e7, "slip": slip, "gamma": 5e6},
+                           "multirate": {"slip_substeps": 2}})
+    sim = build(config)
+    X = jnp.asarray(sim.X0 + 0.5 * np.random.default_rng(1).normal(size=sim.X0.shape))
+    hessian = np.asarray(jax.hessian(lambda Y: sim.system.energy(Y))(X)).reshape(X.size, X.size)
+    blocks = np.eye(3)[None] if slip == "isotropic" else None
+    if blocks is None:
+        normals = np.asarray(vertex_normals(X, sim.system.mesh))
+        blocks = normals[:, :, None] * normals[:, None, :]
+    mobility = np.zeros((X.size, X.size))
+    for k, m in enumerate(np.asarray(sim.system.mobility)):
+        mobility[3 * k:3 * k + 3, 3 * k:3 * k + 3] = m * blocks[min(k, len(blocks) - 1)]
+    exact = np.abs(np.linalg.eigvals(mobility @ hessian)).max()
+    np.testing.assert_allclose(fastest_slip_rate(sim.system, X, tolerance=1e-10, dense_below=0), exact, rtol=1e-6)
+    np.testing.assert_allclose(fastest_slip_rate(sim.system, X), exact, rtol=1e-8)  # dense

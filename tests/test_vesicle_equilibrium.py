@@ -1,6 +1,6 @@
 """The SIBM's stationary law is the Gibbs law of its energy: a small vesicle with solutes, run by the
-explicit step, against the Monte Carlo reference of the same config (docs/theory.md, "SIBM against
-Monte Carlo")."""
+explicit and by the multirate step, against the Monte Carlo reference of the same config
+(docs/theory.md, "SIBM against Monte Carlo"; docs/multirate.md)."""
 
 import pytest
 
@@ -44,13 +44,30 @@ def _assert_same_equilibrium(dynamic, reference):
         assert abs(c.z) < 3 and c.ks.p_value > 0.01, (name, c)
 
 
-def test_small_vesicle_samples_the_monte_carlo_equilibrium(tmp_path):
+@pytest.fixture(scope="module")
+def small_reference(tmp_path_factory):
+    """5000 Monte Carlo moves of SMALL, shared by the tests of both schemes."""
+    return _monte_carlo(tmp_path_factory.mktemp("small_mc"), SMALL, 5000)
+
+
+def test_small_vesicle_samples_the_monte_carlo_equilibrium(tmp_path, small_reference):
     """With the scale-entropy correction and the averaged slip noise at Δt = 0.05 ns (1000 ns, ~20
     τ_V): R_V and σA agree with 5000 Monte Carlo moves within 3 combined SEs (measured 27.78 ±
     0.42 against 27.51 ± 0.10 nm, z = 0.6). With the paper's independent noise the same step overheats the
     stiff modes and the vesicle swells, R_V = 31.1 ± 0.4 against 27.2 nm (docs/theory.md), which this
     test would see (SE ≈ 0.4 nm)."""
-    _assert_same_equilibrium(_run(tmp_path, "sibm", SMALL), _monte_carlo(tmp_path, SMALL, 5000))
+    _assert_same_equilibrium(_run(tmp_path, "sibm", SMALL), small_reference)
+
+
+def test_small_vesicle_samples_the_monte_carlo_equilibrium_with_the_multirate_step(tmp_path, small_reference):
+    """The multirate step at Δt = 1 ns, 12× the explicit limit 2/μ (μ = 24 /ns) and 20× the step
+    above, over 2000 ns: R_V and σA agree with the same Monte Carlo reference (measured: see
+    docs/multirate.md). The implicit step's lost push, which shrank a stiff vesicle by half, and
+    the explicit step's overheating at a → 2 (+4 nm) would both fail it."""
+    dynamic = _run(tmp_path, "sibm", SMALL, time={"scheme": "multirate", "dt": 1.0, "steps": 2000,
+                                                  "slip_noise": "independent"},
+                   output={"every": 1, "snapshot_every": 2000, "checkpoint_every": 2000})
+    _assert_same_equilibrium(dynamic, small_reference)
 
 
 @pytest.mark.slow

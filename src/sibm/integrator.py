@@ -328,17 +328,19 @@ class ImplicitStepper(FluidSolveStepper):
         return State(u_next, X, state.step + 1, self.solver_stats(state, iterations, residual))
 
 
-SLIP_RATE_STEP = 1.0
-"""The automatic multirate substep keeps δt μ at most this, half the explicit limit 2, for the
-slip's fastest rate μ at the initial positions (docs/multirate.md)."""
+SLIP_RATE_STEP = {"isotropic": 1.0, "normal": 0.5}
+"""The automatic multirate substep keeps δt μ at most this for the slip's fastest rate μ at the
+initial positions: half the explicit limit 2 for isotropic slip, a quarter for normal slip, whose
+rate grows as thermal roughness tilts the normals into the stiff in-plane modes (measured on the
+162-vertex vesicle within 30 steps: ×1.03 isotropic, ×1.6 normal; docs/multirate.md)."""
 
 
 def multirate_slip_substeps(system: ImmersedSystem, X, dt: float) -> int:
-    """The smallest even n with (Δt/n) μ ≤ ``SLIP_RATE_STEP``, μ from
+    """The smallest even n with (Δt/n) μ ≤ ``SLIP_RATE_STEP[system.slip]``, μ from
     :func:`sibm.stability.fastest_slip_rate` at X (at least 2)."""
     from sibm.stability import fastest_slip_rate
 
-    needed = dt * fastest_slip_rate(system, X) / SLIP_RATE_STEP
+    needed = dt * fastest_slip_rate(system, X) / SLIP_RATE_STEP[system.slip]
     return max(2, 2 * int(np.ceil(needed / 2)))
 
 

@@ -188,18 +188,18 @@ def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_
 
 
 
-def fastest_slip_rate(system, X, t: float = 0.0, tolerance: float = 1e-3) -> float:
-    """μ = the largest eigenvalue modulus of Υ⁻¹H(X) (H the Hessian of Ẽ, Υ⁻¹ the isotropic slip
-    mobility of every point, also for normal slip, which tilts into the stiff in-plane modes once
-    the membrane is rough; docs/multirate.md), by ARPACK on the symmetric B H B, B = (Υ⁻¹)^½."""
+def fastest_slip_rate(system, X, t: float = 0.0, tolerance: float = 1e-3, dense_below: Optional[int] = None) -> float:
+    """μ = the largest eigenvalue modulus of Υ⁻¹H(X) (H the Hessian of Ẽ, Υ⁻¹ the slip mobility at
+    X, for normal slip (1/γ) n nᵀ with the vertex normals at X), by ARPACK on the symmetric B H B
+    with B = (Υ⁻¹)^½ (dense below ``dense_below`` coordinates, default ``DENSE_MARGINS``)."""
     from scipy.sparse.linalg import LinearOperator, eigsh
 
     X = jnp.asarray(X)
     shape, n = X.shape, X.size
     _, minus_hessian = jax.linearize(lambda Y: system.forces(Y, t), X)
-    root = jnp.sqrt(system.mobility)[:, None]
-    op = jax.jit(lambda v: -(root * minus_hessian(root * v.reshape(shape))).reshape(-1))
-    if n <= DENSE_MARGINS:
+    _, root = system.slip_operators(X)
+    op = jax.jit(lambda v: -root(minus_hessian(root(v.reshape(shape), 1.0)), 1.0).reshape(-1))
+    if n <= (DENSE_MARGINS if dense_below is None else dense_below):
         return float(np.abs(np.linalg.eigvalsh(np.asarray(jax.vmap(op)(jnp.eye(n))))).max())
     matvec = LinearOperator((n, n), matvec=lambda v: np.asarray(op(jnp.asarray(v, dtype=jnp.float64))), dtype=np.float64)
     start = np.random.default_rng(0).normal(size=n)
