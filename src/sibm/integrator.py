@@ -7,8 +7,10 @@ One explicit step, from (ûⁿ, Xⁿ):
   3. û^{n+1}, Ω̂ⁿ from the exponential integrator       (3.52)–(3.60)
   4. X^{n+1} = Xⁿ + Γ[Ωⁿ] + Δt Υ⁻¹ Fⁿ + √(2 k_BT Δt Υ⁻¹) 𝒩  (3.61)–(3.62)
      (𝒩 = 𝒩ⁿ, or (𝒩ⁿ + 𝒩ⁿ⁺¹)/2 with ``slip_noise = "averaged"``: docs/stability.md)
-The energy and the slip mobility Υ⁻¹ come from the :class:`sibm.energy.ImmersedSystem`; this
-module knows nothing of membranes or solutes.
+For stiff structures, :class:`MultirateStepper` takes the fluid over Δt and the slip in explicit
+substeps (docs/multirate.md), and :class:`ImplicitStepper` solves for the midpoint forces
+(docs/implicit.md). The energy and the slip mobility Υ⁻¹ come from the
+:class:`sibm.energy.ImmersedSystem`; this module knows nothing of membranes or solutes.
 
 Random numbers: the key of step n is ``fold_in(key, n)``, so a run is reproducible from its seed
 and can be continued from any step bit for bit. A step also receives the next step's key, from
@@ -420,6 +422,7 @@ class MultirateStepper(FluidSolveStepper):
             u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F_mean, stencil)
         X, _, _ = self._slip_substeps(X + dX_fluid, xi, draws[n // 2:], t, delta)
         return State(u_next, X, state.step + 1, solver)
+
 
 def schemes() -> dict:
     """``time.scheme`` → the stepper class; each has ``scheme``, ``create(fluid, system, dt, **options)``,
