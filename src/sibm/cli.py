@@ -99,8 +99,6 @@ def _status_row(name: str, run: Path, planned: Optional[dict]) -> dict:
     """One run folder's row of `sibm status`; ``planned`` the [time] table a sweep point will run
     with (for a point not started). State: done and diverged as the folder says (a batch holds its
     ended replicas' locks to its end), else running while a process holds the lock, else the folder's."""
-    import tomllib
-
     from sibm import io
 
     row = {"name": name, "state": "new", "pid": None, "step": 0, "checkpoint_step": None, "steps": 0, "time": 0.0,
@@ -112,8 +110,7 @@ def _status_row(name: str, run: Path, planned: Optional[dict]) -> dict:
     steps, dt = st.steps, st.dt
     if not steps and planned is not None:
         steps, dt = int(planned["steps"]), float(planned["dt"])
-    config = run / io.CONFIG
-    scheme = tomllib.loads(config.read_text())["time"].get("scheme") if config.exists() else (planned or {}).get("scheme")
+    scheme = st.scheme or (planned or {}).get("scheme")
     state = st.state if st.state in ("done", "diverged") or not st.holder else "running"
     started = st.state != "new"
     at = max(st.step, st.recorded_step or 0)

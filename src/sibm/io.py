@@ -250,6 +250,7 @@ class RunState(NamedTuple):
     holder: Optional[str]  # PID of the process running it now (:func:`lock_holder`), else None
     idle_s: Optional[float]  # seconds since trajectory.h5 or a checkpoint last changed (None when new)
     rate: Optional[float]  # steps per second between its last two checkpoints, when both are from the running process
+    scheme: Optional[str] = None  # time.scheme of config.toml (None when new)
 
 
 def run_state(folder: Path) -> RunState:
@@ -260,10 +261,10 @@ def run_state(folder: Path) -> RunState:
     if not (folder / CONFIG).exists():
         return RunState("new", 0, 0, 0.0, None, holder, None, None)
     time_config = tomllib.loads((folder / CONFIG).read_text())["time"]
-    steps, dt = int(time_config["steps"]), float(time_config["dt"])
+    steps, dt, scheme = int(time_config["steps"]), float(time_config["dt"]), time_config.get("scheme", "explicit")
     if not any((folder / name).exists() for name in (CHECKPOINT, CHECKPOINT_PREVIOUS)):
         # starting (its config written, its step-0 checkpoint not yet), or killed in that instant
-        return RunState("new", 0, steps, dt, None, holder, None, None)
+        return RunState("new", 0, steps, dt, None, holder, None, None, scheme)
     step = int(load_checkpoint(folder)["step"])
     if (folder / LAST_GOOD).exists():
         state = "diverged"
@@ -277,7 +278,7 @@ def run_state(folder: Path) -> RunState:
         recorded_step = None
     written = [p.stat().st_mtime for p in (folder / TRAJECTORY, folder / CHECKPOINT) if p.exists()]
     return RunState(state, step, steps, dt, recorded_step, holder, time.time() - max(written) if written else None,
-                    _checkpoint_rate(folder, step) if holder and state == "unfinished" else None)
+                    _checkpoint_rate(folder, step) if holder and state == "unfinished" else None, scheme)
 
 
 def _checkpoint_rate(folder: Path, step: int) -> Optional[float]:
