@@ -60,8 +60,8 @@ def test_small_vesicle_samples_the_monte_carlo_equilibrium(tmp_path, small_refer
 
 
 def test_small_vesicle_samples_the_monte_carlo_equilibrium_with_the_multirate_step(tmp_path, small_reference):
-    """The multirate step at Δt = 1 ns, 12× the explicit limit 2/μ (μ = 24 /ns) and 20× the step
-    above, over 2000 ns: R_V and σA agree with the same Monte Carlo reference (measured R_V 27.56 ±
+    """The multirate step at Δt = 1 ns (20 slip substeps), 12× the explicit limit 2/μ_max (μ_max =
+    24 /ns) and 20× the step above, over 2000 ns: R_V and σA agree with the same Monte Carlo reference (measured R_V 27.56 ±
     0.31 against 27.54 ± 0.09 nm, z = +0.06; σA z = +0.01; docs/multirate.md). The implicit step's lost push, which shrank a stiff vesicle by half, and
     the explicit step's overheating at a → 2 (+4 nm) would both fail it."""
     dynamic = _run(tmp_path, "sibm", SMALL, time={"scheme": "multirate", "dt": 1.0, "steps": 2000,
