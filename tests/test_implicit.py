@@ -125,10 +125,13 @@ def test_a_solve_that_misses_its_tolerance_stops_the_run_naming_both_settings(tm
     assert int(error.value.last_good.step) == 0  # the state before the first failed step
 
 
-def assert_resume_is_bit_for_bit(tmp_path, scheme):
-    """Stiff tiny dimers run 40 steps at once and 20 + 20 with a resume give the same run."""
+def assert_resume_is_bit_for_bit(tmp_path, scheme, *settings):
+    """Stiff tiny dimers run 40 steps at once and 20 + 20 with a resume give the same run
+    (``settings``: more KEY=VALUE)."""
     extra = ["--set", f"time.scheme={scheme}", "--set", "solutes.dimers=true", "--set", "solutes.count=4",
              "--set", f"solutes.spring_k={K_STIFF}"]
+    for setting in settings:
+        extra += ["--set", setting]
     full, part = tmp_path / "full", tmp_path / "part"
     assert main(["run", str(TINY), "--out", str(full), "--quiet", *extra]) == 0
     assert main(["run", str(TINY), "--out", str(part), "--quiet", "--set", "time.steps=20", *extra]) == 0

@@ -62,10 +62,23 @@ def test_bad_multirate_settings_are_refused_by_name():
         MultirateStepper.create(sim.fluid, sim.system, 1.0)  # neither a number nor X
 
 
-def test_multirate_resume_is_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("fluid_solve", [False, True])
+def test_multirate_resume_is_bit_for_bit(tmp_path, fluid_solve):
     """The averaged noise chains the last substep of step n to the first draw of step n + 1, which
-    a resumed run draws again from the step's key."""
-    assert_resume_is_bit_for_bit(tmp_path, "multirate")
+    a resumed run draws again from the step's key; with the fluid solve, its statistics too."""
+    assert_resume_is_bit_for_bit(tmp_path, "multirate", f"multirate.fluid_solve={str(fluid_solve).lower()}")
+
+
+def test_slip_draws_are_distinct_within_a_step_and_chained_across_steps():
+    """The keys of 𝒩_0 … 𝒩_n of step s: n + 1 distinct keys, the last being the first of step s + 1."""
+    st = build(_stiff_dimers("multirate")).stepper
+    key = jax.random.key(7)
+    data = [np.asarray(jax.random.key_data(st.draw_keys(jax.random.fold_in(key, s), jax.random.fold_in(key, s + 1))))
+            for s in (3, 4)]
+    n = st.slip_substeps
+    assert data[0].shape[0] == n + 1 and len({row.tobytes() for row in data[0]}) == n + 1
+    np.testing.assert_array_equal(data[0][-1], data[1][0])
+    assert not {row.tobytes() for row in data[0][:-1]} & {row.tobytes() for row in data[1]}
 
 
 def test_a_failed_fluid_solve_stops_the_run_naming_both_settings():

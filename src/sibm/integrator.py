@@ -194,7 +194,7 @@ class FluidSolveStepper(ExplicitStepper):
         (I + ½ Δt M_f H) ΔX = b,   û^{n+1} with F* = F − ½ H ΔX in place of F,
 
     solved by GMRES to the relative residual ``tolerance`` in at most ``max_iterations``
-    iterations; the state carries the :class:`SolverStats`."""
+    iterations; a step that solves carries the :class:`SolverStats` in its state."""
 
     tolerance: float = _static(default=TOLERANCE)
     max_iterations: int = _static(default=MAX_ITERATIONS)
@@ -342,7 +342,10 @@ def multirate_slip_substeps(system: ImmersedSystem, X, dt: float) -> int:
     :func:`sibm.stability.fastest_slip_rate` at X (at least 2)."""
     from sibm.stability import fastest_slip_rate
 
-    needed = dt * fastest_slip_rate(system, X) / SLIP_RATE_STEP[system.slip]
+    rate = fastest_slip_rate(system, X)
+    if not np.isfinite(rate):
+        raise ValueError(f"the fastest slip rate at the initial positions is {rate}: the forces there are not finite")
+    needed = dt * rate / SLIP_RATE_STEP[system.slip]
     return max(2, 2 * int(np.ceil(needed / 2)))
 
 
@@ -358,7 +361,8 @@ class MultirateStepper(FluidSolveStepper):
         slip, j = n/2 … n − 1:    as above.
 
     The slip noise is averaged over consecutive draws (Leimkuhler–Matthews), chained across steps:
-    𝒩_n of step n is 𝒩_0 of step n + 1. With ``fluid_solve`` the fluid part is the midpoint
+    𝒩_n of step n is 𝒩_0 of step n + 1 (:meth:`draw_keys`). Every substep takes the energy at the
+    step's start time t (as the implicit step's substeps do). With ``fluid_solve`` the fluid part is the midpoint
     solve of :class:`FluidSolveStepper` (for normal slip, whose in-plane modes only the fluid
     moves); without, the explicit (3.58)–(3.60)."""
 
@@ -399,6 +403,13 @@ class MultirateStepper(FluidSolveStepper):
         (X, xi, F_sum), _ = jax.lax.scan(substep, (X, xi, jnp.zeros_like(X)), keys)
         return X, xi, F_sum
 
+    def draw_keys(self, key, next_key):
+        """The keys of the slip draws 𝒩_0 … 𝒩_n of a step: fold_in(points key, j) for j < n, and
+        for 𝒩_n the next step's 𝒩_0 key (the points key is the second half of split(key))."""
+        points, next_points = jax.random.split(key)[1], jax.random.split(next_key)[1]
+        keys = jax.vmap(lambda j: jax.random.fold_in(points, j))(jnp.arange(self.slip_substeps))
+        return jnp.concatenate([keys, jax.random.fold_in(next_points, 0)[None]])
+
     def step(self, state: State, key, next_key=None) -> State:
         """One multirate step with the key of this step and the next (whose first slip draw ends
         this step's last substep)."""
@@ -406,11 +417,10 @@ class MultirateStepper(FluidSolveStepper):
             raise ValueError("the multirate step needs the next step's key (sibm.integrator.advance passes it)")
         n, t = self.slip_substeps, state.step * self.dt
         delta = self.dt / n
-        key_fluid, key_points = jax.random.split(key)
-        draws = jax.vmap(lambda j: jax.random.fold_in(key_points, j))(jnp.arange(1, n))
-        draws = jnp.concatenate([draws, jax.random.fold_in(jax.random.split(next_key)[1], 0)[None]])
-        xi = jax.random.normal(jax.random.fold_in(key_points, 0), state.X.shape)
-        X, xi, F_sum = self._slip_substeps(state.X, xi, draws[: n // 2], t, delta)
+        key_fluid = jax.random.split(key)[0]
+        draws = self.draw_keys(key, next_key)
+        xi = jax.random.normal(draws[0], state.X.shape)
+        X, xi, F_sum = self._slip_substeps(state.X, xi, draws[1: n // 2 + 1], t, delta)
         stencil = make_stencil(X, self.fluid.grid, self.fluid.kernel_width)
         F_mean = F_sum / (n // 2)
         solver = None
@@ -420,7 +430,7 @@ class MultirateStepper(FluidSolveStepper):
             solver = self.solver_stats(state, info.iterations, info.residual)
         else:
             u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F_mean, stencil)
-        X, _, _ = self._slip_substeps(X + dX_fluid, xi, draws[n // 2:], t, delta)
+        X, _, _ = self._slip_substeps(X + dX_fluid, xi, draws[n // 2 + 1:], t, delta)
         return State(u_next, X, state.step + 1, solver)
 
 

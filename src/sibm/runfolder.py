@@ -214,7 +214,7 @@ def _check_batchable(sims):
         if other_tree != tree or not all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(leaves, other)):
             raise ConfigError(f"run.replicas = {len(sims)}: replica {index}'s step differs from replica 0's (a default "
                               "that depends on the initial positions, such as mc.step_size or mc.dilation_step or "
-                              "implicit.slip_substeps); set it in the config")
+                              "implicit.slip_substeps or multirate.slip_substeps); set it in the config")
 
 
 def _resolved(config_text: str, folder: Path) -> dict:
