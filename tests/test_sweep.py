@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import h5py
@@ -17,8 +18,8 @@ import numpy as np
 import pytest
 
 from sibm import io, runfolder, sweep
-from sibm.cli import main
-from sibm.config import ConfigError, load_config
+from sibm.cli import main, parser
+from sibm.config import ConfigError, load_config, parse_config
 
 pytest.importorskip("distributed")
 
@@ -35,7 +36,7 @@ def test_points_are_the_product_of_the_values_and_seeds():
     assert pts[0].overrides == ("solutes.count=3", "fluid.mu=1.0", "seed=4")
     assert pts[-1].values == {"solutes.count": 6, "fluid.mu": 2.0, "seed": 5}
     assert [p.values["seed"] for p in pts[:2]] == [4, 5]  # seeds vary fastest, the first key slowest
-    for bad, match in (("solutes.count", "expected section.key=values"), ("seed=1,2", "--seeds"),
+    for bad, match in (("solutes.count", "expected section.key=values"), ("=1,2", "name a config key"),
                        ("solutes.count=", "no values")):
         with pytest.raises(ConfigError, match=match):
             sweep.parse_vary(bad)
@@ -44,6 +45,34 @@ def test_points_are_the_product_of_the_values_and_seeds():
             sweep.parse_vary_log(bad)
     with pytest.raises(ConfigError, match="varied twice"):
         sweep.points([("solutes.count", [3]), ("solutes.count", [4])], [0])
+    with pytest.raises(ConfigError, match="with --seeds"):
+        sweep.points([sweep.parse_vary("seed=1,2")], [0])  # seeds vary with --seeds, or zipped
+
+
+def test_zipped_keys_vary_together_in_the_command_lines_order(tmp_path):
+    pts = sweep.points([("solutes.spring_k", [10.0, 100.0, 1000.0]), ("membrane.radius", [42.0, 41.0, 40.0])], [0, 1],
+                       zipped=True)
+    assert [p.values for p in pts[::2]] == [{"solutes.spring_k": k, "membrane.radius": r, "seed": 0}
+                                            for k, r in ((10.0, 42.0), (100.0, 41.0), (1000.0, 40.0))]
+    assert [p.values["seed"] for p in pts[:2]] == [0, 1] and len(pts) == 6
+    own = sweep.points([("solutes.spring_k", [10.0, 100.0]), ("seed", [7, 3])], None, zipped=True)
+    assert [(p.name, p.overrides) for p in own] == [("000_spring_k=10_seed=7", ("solutes.spring_k=10.0", "seed=7")),
+                                                    ("001_spring_k=100_seed=3", ("solutes.spring_k=100.0", "seed=3"))]
+    for seeds, values, match in (([0], [7, 3], "with --seeds"), (None, [7, -1], "-1 is not an integer seed")):
+        with pytest.raises(ConfigError, match=match):
+            sweep.points([("solutes.spring_k", [10.0, 100.0]), ("seed", values)], seeds, zipped=True)
+    with pytest.raises(ConfigError, match=r"same number of values \(solutes.count: 2, fluid.mu: 1\)"):
+        sweep.points([("solutes.count", [3, 6]), ("fluid.mu", [1.0])], [0], zipped=True)
+    args = parser().parse_args(["sweep", str(TINY), "--vary-log", "fluid.mu=1:4:2", "--vary", "solutes.count=3,6",
+                                "--zip"])
+    assert args.zip and args.varied == [("vary_log", "fluid.mu=1:4:2"), ("vary", "solutes.count=3,6")]
+    config, varied = parse_config(tomllib.loads(TINY.read_text())), [("fluid.mu", [1.0, 4.0]), ("solutes.count", [3, 6])]
+    spec = sweep.plan(config, varied, [0], tmp_path / "zipped", zipped=True)
+    assert spec["zip"] and [p["overrides"][:2] for p in spec["points"]] == [["fluid.mu=1.0", "solutes.count=3"],
+                                                                          ["fluid.mu=4.0", "solutes.count=6"]]
+    assert sweep.plan(config, varied, [0], tmp_path / "zipped", zipped=True) == spec  # the same sweep again
+    with pytest.raises(io.FolderError, match="holds a different sweep"):
+        sweep.plan(config, varied, [0], tmp_path / "zipped")  # the product of the same values is another sweep
 
 
 def _series(folder: Path) -> dict:

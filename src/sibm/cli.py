@@ -151,12 +151,13 @@ def _sweep(args):
         raise ConfigError(f"--workers {args.workers}: must be ≥ 1")
     if args.workers is not None and args.scheduler is not None:
         raise ConfigError("--workers sizes the local cluster; with --scheduler the cluster has its own workers")
-    varied = [sweep.parse_vary(v) for v in args.vary] + [sweep.parse_vary_log(v) for v in args.vary_log]
+    varied = [getattr(sweep, f"parse_{kind}")(item) for kind, item in args.varied]  # in the command line's order
     if not varied and args.seeds is None:
         raise ConfigError("sibm sweep: give at least one --vary KEY=v1,v2,..., --vary-log KEY=start:stop:num or --seeds")
     config = load_config(args.config, args.set)
     out = Path(args.out) if args.out else Path("sweeps") / Path(args.config).stem
-    sweep.plan(config, varied, _seeds(args.seeds, config.seed), out)
+    zipped_seeds = args.seeds is None and "seed" in [key for key, _ in varied]  # each point's own, from --zip
+    sweep.plan(config, varied, None if zipped_seeds else _seeds(args.seeds, config.seed), out, args.zip)
     return _sweep_exit(sweep.run_sweep(out, args.scheduler, args.workers, args.quiet))
 
 
@@ -651,9 +652,12 @@ def parser():
     q.set_defaults(func=_status)
     q = sub.add_parser("sweep", help="one run per value of the varied keys (and per seed), on Dask (docs/sweep.md)")
     common(q)
-    q.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...", help="values of a config key")
-    q.add_argument("--vary-log", action="append", default=[], metavar="KEY=START:STOP:NUM",
-                   help="NUM values from START to STOP equally spaced in log")
+    q.add_argument("--vary", action="append", dest="varied", default=[], type=lambda item: ("vary", item),
+                   metavar="KEY=V1,V2,...", help="values of a config key")
+    q.add_argument("--vary-log", action="append", dest="varied", type=lambda item: ("vary_log", item),
+                   metavar="KEY=START:STOP:NUM", help="NUM values from START to STOP equally spaced in log")
+    q.add_argument("--zip", action="store_true", help="vary the keys together, the i-th value of each (all need as "
+                   "many values), instead of over every combination")
     q.add_argument("--seeds", metavar="N|A,B,...", help="N seeds from the config's, or these seeds (default: the config's)")
     q.add_argument("--out", help="sweep folder (default sweeps/<config name>)")
     cluster_options(q)

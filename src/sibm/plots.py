@@ -186,7 +186,7 @@ def plot_sweep(folder: Path) -> list[Path]:
         raise ValueError(f"{str(folder)!r}: a sweep over seeds only has no axis to plot; see its results.csv")
     columns = [c for entry in results["by_value"] for c in entry if c.endswith(".mean")]
     quantity = "radius" if "radius.mean" in columns else (columns[0][: -len(".mean")] if columns else "radius")
-    x_key, others = keys[0], keys[1:]
+    x_key, others = keys[0], [] if spec.get("zip") else keys[1:]  # zipped keys make one line
     fig, ax = plt.subplots(figsize=(7, 4.5))
     lines = {}
     for entry in results["by_value"]:
@@ -210,7 +210,7 @@ def plot_sweep(folder: Path) -> list[Path]:
     if log_x:
         ax.set_xscale("log")
     ax.set(xlabel=x_key, ylabel=f"{quantity} (summary mean ± SE)")
-    ax.set_title(f"{folder.name}: {len(spec['points'])} points, {len(spec['seeds'])} seed(s) each", fontsize=9)
+    ax.set_title(f"{folder.name}: {len(spec['points'])} points, {len(spec['seeds'] or [1])} seed(s) each", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = folder / "sweep.png"

@@ -73,8 +73,8 @@ def _split(item: str, option: str) -> tuple[str, str]:
         raise ConfigError(f"{option} {item!r}: expected section.key=values")
     key, raw = item.split("=", 1)
     key = key.strip()
-    if not key or key == "seed":
-        raise ConfigError(f"{option} {item!r}: name a config key (seeds are varied with --seeds)")
+    if not key:
+        raise ConfigError(f"{option} {item!r}: name a config key")
     return key, raw
 
 
@@ -85,15 +85,27 @@ def _toml_value(raw: str):
         return raw
 
 
-def points(varied: list[tuple[str, list]], seeds: list[int]) -> list[Point]:
-    """Every combination of the varied values (the first key varies slowest) and the seeds."""
+def points(varied: list[tuple[str, list]], seeds: Optional[list[int]], zipped: bool = False) -> list[Point]:
+    """Every combination of the varied values (the first key varies slowest) and the seeds; with
+    ``zipped``, the keys vary together (the i-th value of each) and only the seeds multiply them.
+    A zipped key ``seed`` gives each point its own seed instead (``seeds`` is then None)."""
     keys = [k for k, _ in varied]
     if len(set(keys)) != len(keys):
         raise ConfigError(f"--vary: a key is varied twice ({', '.join(keys)})")
+    if zipped and len({len(v) for _, v in varied}) > 1:
+        counts = ", ".join(f"{k}: {len(v)}" for k, v in varied)
+        raise ConfigError(f"--zip varies the keys together, so each needs the same number of values ({counts})")
+    if "seed" in keys and not (zipped and seeds is None):
+        raise ConfigError("--vary seed=...: seeds are varied with --seeds, or as one of the keys of --zip (then "
+                          "without --seeds)")
+    combos = list(zip(*[v for _, v in varied])) if zipped else itertools.product(*[v for _, v in varied])
     out = []
-    for i, combo in enumerate(itertools.product(*[v for _, v in varied], seeds)):
-        *values, seed = combo
+    for i, combo in enumerate(itertools.product(combos, [None] if seeds is None else seeds)):
+        (*values,), seed = combo
         chosen = dict(zip(keys, values))
+        seed = chosen.pop("seed", seed)
+        if not isinstance(seed, int) or seed < 0:
+            raise ConfigError(f"--vary seed=...: {seed!r} is not an integer seed ≥ 0")
         label = "_".join(f"{k.split('.')[-1]}={_label(v)}" for k, v in chosen.items())
         name = f"{i:03d}_{label}_seed={seed}" if label else f"{i:03d}_seed={seed}"
         overrides = tuple(f"{k}={_toml(v)}" for k, v in chosen.items()) + (f"seed={seed}",)
@@ -110,12 +122,13 @@ def _toml(value) -> str:
     return json.dumps(value) if isinstance(value, str) else repr(value).lower() if isinstance(value, bool) else repr(value)
 
 
-def plan(config: RunConfig, varied: list[tuple[str, list]], seeds: list[int], folder: Path) -> dict:
-    """The sweep of ``config`` in ``folder``: validate every point's config (naming the point that
-    fails), and write sweep.json, or check that the one there is this same sweep."""
+def plan(config: RunConfig, varied: list[tuple[str, list]], seeds: Optional[list[int]], folder: Path,
+         zipped: bool = False) -> dict:
+    """The sweep of ``config`` in ``folder`` (:func:`points`): validate every point's config (naming
+    the point that fails), and write sweep.json, or check that the one there is this same sweep."""
     base_text = to_toml(config)
     base = tomllib.loads(base_text)
-    pts = points(varied, seeds)
+    pts = points(varied, seeds, zipped)
     for p in pts:
         try:
             point = parse_config(apply_overrides(base, p.overrides))
@@ -124,12 +137,13 @@ def plan(config: RunConfig, varied: list[tuple[str, list]], seeds: list[int], fo
         if point.run.replicas > 1:
             raise ConfigError(f"sweep point {p.name}: run.replicas = {point.run.replicas}; a sweep's copies are its "
                               "--seeds (one run folder per point and seed)")
-    spec = {"config": base_text, "vary": [[k, v] for k, v in varied], "seeds": list(seeds),
+    spec = {"config": base_text, "vary": [[k, v] for k, v in varied], "zip": zipped, "seeds": seeds and list(seeds),
             "points": [{"name": p.name, "values": p.values, "overrides": list(p.overrides)} for p in pts]}
     path = folder / SWEEP
     if path.exists():
         stored = read_spec(folder)
         stored["config"] = to_toml(parse_config(tomllib.loads(stored["config"])))  # keys added since: defaults
+        stored.setdefault("zip", False)  # sweeps planned before --zip
         if stored != json.loads(json.dumps(spec)):
             raise io.FolderError(f"{str(folder)!r}: holds a different sweep (its sweep.json differs in the config, the "
                                  "varied values or the seeds); continue it with `sibm resume`, or choose another --out")
