@@ -10,7 +10,8 @@ and shear the explicit step overshoots, by an amount that shrinks with Δt.
 Run: ``python examples/membrane_area.py`` (tension only, Δt = 1 ns, 20 000 steps), or e.g.
 ``python examples/membrane_area.py --kappa-b 5e6 --kappa-s 1e5 --dt 0.25 --steps 40000``, or with
 the averaged slip noise, which removes the overshoot at Δt = 1 ns:
-``python examples/membrane_area.py --kappa-b 5e6 --kappa-s 1e5 --slip-noise averaged``.
+``python examples/membrane_area.py --kappa-b 5e6 --kappa-s 1e5 --slip-noise averaged``; ``--slip normal``
+for normal slip, ``--scheme multirate [--fluid-solve true]`` for the multirate step (docs/multirate.md).
 """
 
 import argparse
@@ -34,7 +35,7 @@ KT = BOLTZMANN * TEMPERATURE
 
 
 def mean_area(kappa_b=0.0, kappa_s=0.0, dt=1.0, steps=20_000, seed=0, radius=35.0, gamma=1e6, scheme="explicit",
-              **options):
+              slip="isotropic", **options):
     """(estimate of ⟨σA⟩/k_BT, the exact (3/2)(N_v − 1)); ``options`` go to the scheme."""
     grid = Grid(16, 125.0)
     V, mesh = icosphere(1)
@@ -47,7 +48,7 @@ def mean_area(kappa_b=0.0, kappa_s=0.0, dt=1.0, steps=20_000, seed=0, radius=35.
               Term("shear", terms.shear, {"mesh": mesh, "kappa_s": kappa_s, "reference": reference}))
     # a term with a zero modulus adds nothing to the energy or the forces: left out (as sibm.terms does)
     energy = tuple(term for term, modulus in zip(energy, (kappa_b, sigma, kappa_s)) if modulus != 0)
-    system = ImmersedSystem(n, 0, terms=energy, mobility=jnp.full(n, 1 / gamma), mesh=mesh)
+    system = ImmersedSystem(n, 0, terms=energy, mobility=jnp.full(n, 1 / gamma), mesh=mesh, slip=slip)
     if scheme in ("implicit", "multirate"):  # X for the automatic slip substeps, unless they are given
         options.setdefault("X", X)
     stepper = make_stepper(Fluid(grid, DENSITY, VISCOSITY, KT, grid.h), system, dt, scheme, **options)
@@ -71,6 +72,10 @@ def main(argv=None):
     parser.add_argument("--slip-noise", choices=("independent", "averaged"), default="independent",
                         help="explicit: time.slip_noise (default independent, the paper's; docs/stability.md)")
     parser.add_argument("--slip-substeps", type=int, help="implicit, multirate: slip substeps (default automatic)")
+    parser.add_argument("--slip", choices=("isotropic", "normal"), default="isotropic",
+                        help="membrane.slip (default isotropic)")
+    parser.add_argument("--fluid-solve", choices=("true", "false"),
+                        help="multirate: multirate.fluid_solve (default: true for normal slip)")
     parser.add_argument("--divergence-correction", action="store_true",
                         help="implicit: add k_BT δt ∇·M_eff to each slip substep (docs/implicit.md)")
     args = parser.parse_args(argv)
@@ -82,9 +87,14 @@ def main(argv=None):
     options = {"slip_noise": args.slip_noise} if args.scheme == "explicit" else {}
     if args.scheme == "implicit":
         options = dict(divergence_correction=args.divergence_correction)
+    if args.fluid_solve is not None:
+        if args.scheme != "multirate":
+            parser.error("--fluid-solve is for --scheme multirate")
+        options["fluid_solve"] = args.fluid_solve == "true"
     if args.scheme != "explicit" and args.slip_substeps is not None:
         options["slip_substeps"] = args.slip_substeps
-    est, exact = mean_area(args.kappa_b, args.kappa_s, args.dt, args.steps, args.seed, scheme=args.scheme, **options)
+    est, exact = mean_area(args.kappa_b, args.kappa_s, args.dt, args.steps, args.seed, scheme=args.scheme,
+                           slip=args.slip, **options)
     print(f"<sigma A>/kT = {est.mean:.2f} ± {est.stderr:.2f} (tau_int = {est.tau_int:.1f} records) against the exact "
           f"{exact:.1f} ({(est.mean - exact) / est.stderr:+.1f} standard errors); {time.perf_counter() - start:.0f} s")
 

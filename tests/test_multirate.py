@@ -2,6 +2,9 @@
 where the explicit step diverges, the fluid's temperature under it, the automatic number of slip
 substeps, the config's checks, and resume bit for bit."""
 
+import importlib.util
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -19,6 +22,32 @@ from sibm.statistics import mean_stderr
 
 from test_cli import TINY
 from test_implicit import K_STIFF, _dimer_records, _stiff_dimers, assert_resume_is_bit_for_bit
+
+
+def _linear_model():
+    path = Path(__file__).resolve().parents[1] / "examples" / "multirate_linear.py"
+    spec = importlib.util.spec_from_file_location("multirate_linear", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_in_the_linear_case_the_fluid_solve_needs_the_force_where_it_linearizes():
+    """The step's algebra on ½xᵀHx (examples/multirate_linear.py, exact stationary covariance):
+    each part alone keeps k_BT H⁻¹ (slip substeps with averaged noise; the θ = ½ fluid solve), and
+    so does the whole step with the midpoint force F(X_{n/2}) at every Δt, also where one
+    direction has no slip; the substeps' mean force F̄ biases that direction's variance by 7 %."""
+    lin = _linear_model()
+    for normal in (False, True):
+        H, S, M = lin.model(normal)
+        for dt in (0.01, 0.1, 1.0):
+            n = lin.substeps(H, S, dt)
+            if not normal:
+                assert lin.gibbs_error(H, S, 0 * M, dt, n) < 1e-9  # the slip substeps alone
+            assert lin.gibbs_error(H, 0 * S, M, dt, 2) < 1e-9  # the fluid solve alone
+            assert lin.gibbs_error(H, S, M, dt, n, force="midpoint") < 2e-4
+    H, S, M = lin.model(normal=True)
+    assert lin.gibbs_error(H, S, M, 1.0, lin.substeps(H, S, 1.0), force="mean") > 0.07
 
 
 def test_quadratic_energy_has_its_exact_law_at_a_step_the_explicit_scheme_cannot_take():

@@ -360,11 +360,16 @@ class MultirateStepper(FluidSolveStepper):
                                   Δt, F̄ the mean of F(X_j) over the first half;  X_{n/2} += ΔX_f
         slip, j = n/2 … n − 1:    as above.
 
+    With ``fluid_solve`` the fluid part is the midpoint solve of :class:`FluidSolveStepper` with
+    F(X_{n/2}) and H(X_{n/2}), the force and Hessian at one point: in a linear model that keeps
+    the Gibbs variances to 1e-4 at every Δt tried, where the mean force F̄ biased the modes only
+    the fluid moves by up to −8 % (docs/multirate.md, "The linear case"). The explicit fluid part keeps F̄,
+    which averages the stiff slip modes' fluctuating force that it cannot damp.
+
     The slip noise is averaged over consecutive draws (Leimkuhler–Matthews), chained across steps:
     𝒩_n of step n is 𝒩_0 of step n + 1 (:meth:`draw_keys`). Every substep takes the energy at the
-    step's start time t (as the implicit step's substeps do). With ``fluid_solve`` the fluid part is the midpoint
-    solve of :class:`FluidSolveStepper` (for normal slip, whose in-plane modes only the fluid
-    moves); without, the explicit (3.58)–(3.60)."""
+    step's start time t (as the implicit step's substeps do). The fluid solve is the default for
+    normal slip, whose in-plane modes only the fluid moves; without it, the explicit (3.58)–(3.60)."""
 
     scheme: ClassVar[str] = "multirate"
     slip_substeps: int = _static(default=2)
@@ -422,14 +427,13 @@ class MultirateStepper(FluidSolveStepper):
         xi = jax.random.normal(draws[0], state.X.shape)
         X, xi, F_sum = self._slip_substeps(state.X, xi, draws[1: n // 2 + 1], t, delta)
         stencil = make_stencil(X, self.fluid.grid, self.fluid.kernel_width)
-        F_mean = F_sum / (n // 2)
         solver = None
-        if self.fluid_solve:
-            _, minus_hessian = self.linearized_forces(X, t)
-            u_next, dX_fluid, info = self.midpoint_fluid_update(state.u_hat, key_fluid, F_mean, minus_hessian, stencil)
+        if self.fluid_solve:  # the midpoint solve linearizes at X_{n/2}, so its force is F(X_{n/2})
+            F, minus_hessian = self.linearized_forces(X, t)
+            u_next, dX_fluid, info = self.midpoint_fluid_update(state.u_hat, key_fluid, F, minus_hessian, stencil)
             solver = self.solver_stats(state, info.iterations, info.residual)
         else:
-            u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F_mean, stencil)
+            u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F_sum / (n // 2), stencil)
         X, _, _ = self._slip_substeps(X + dX_fluid, xi, draws[n // 2 + 1:], t, delta)
         return State(u_next, X, state.step + 1, solver)
 
