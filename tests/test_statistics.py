@@ -163,3 +163,22 @@ def test_relaxation_stderr_is_the_spread_of_the_means_of_short_series():
     assert np.sqrt(np.mean(np.square(estimated))) < spread - 4 * spread_se
     with pytest.raises(ValueError):
         relaxation_stderr(means, 0.0, 1.0)
+
+
+def test_relaxation_stderr_with_the_known_variance_holds_on_series_of_few_tau():
+    """AR(1) series of 2.5 τ: with the equilibrium variance 1/(1 − φ²) given (as a Monte Carlo
+    reference gives it) the formula is the spread of the means over 400 series, within 4 SE of that
+    spread; with each series' own variance it comes out low."""
+    from sibm.statistics import relaxation_stderr
+
+    tau, n = 100.0, 250
+    phi = np.exp(-1 / tau)
+    series = [_ar1(phi, n, 2000 + k) for k in range(400)]
+    spread = np.std([y.mean() for y in series], ddof=1)
+    spread_se = spread / np.sqrt(2 * (len(series) - 1))
+    known = relaxation_stderr(series[0], tau, 1.0, variance=1 / (1 - phi**2))
+    own = np.sqrt(np.mean([relaxation_stderr(y, tau, 1.0) ** 2 for y in series]))
+    assert abs(known - spread) < 4 * spread_se
+    assert own < spread - 4 * spread_se
+    with pytest.raises(ValueError, match="variance"):
+        relaxation_stderr(series[0], tau, 1.0, variance=-1.0)

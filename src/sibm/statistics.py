@@ -1,6 +1,6 @@
 """Means and standard errors of correlated time series (NumPy; used at the edges, not in the step)."""
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -46,20 +46,25 @@ def mean_stderr(x) -> SeriesEstimate:
 
 
 
-def relaxation_stderr(x, tau: float, interval: float) -> float:
-    """Standard error of the mean of ``x`` (samples ``interval`` apart) if its autocorrelation is
-    e^{−t/τ}: √(Var (1 + φ)/((1 − φ) n)) with φ = e^{−interval/τ}, exact for an Ornstein–Uhlenbeck
-    mode sampled at that interval. With τ the measured relaxation time of the same observable
-    (Onsager's regression: a small perturbation decays as the equilibrium fluctuations do) it does
-    not need the series to be long against τ, which the autocorrelation estimate of
-    :func:`mean_stderr` does (it comes out low when the series spans few τ)."""
+def relaxation_stderr(x, tau: float, interval: float, variance: Optional[float] = None) -> float:
+    """Standard error of the mean of the n samples ``x`` (``interval`` apart) if their
+    autocorrelation is φ^|i−j|, φ = e^{−interval/τ} (an Ornstein–Uhlenbeck mode sampled at that
+    interval): exactly √((Var/n)[(1 + φ)/(1 − φ) − 2φ(1 − φⁿ)/(n(1 − φ)²)]). With τ the measured
+    relaxation time of the same observable (Onsager's regression: a small perturbation decays as
+    the equilibrium fluctuations do) it does not need the series to be long against τ, which the
+    autocorrelation estimate of :func:`mean_stderr` does (it comes out low when the series spans
+    few τ). Var is ``variance`` where the equilibrium variance is known (a Monte Carlo
+    reference's), else the series' own, which also runs low on a series of few τ."""
     x = np.asarray(x, dtype=float)
     if x.ndim != 1 or x.size < 2:
         raise ValueError(f"need a 1-D series of at least 2 values, got shape {x.shape}")
     if not (tau > 0 and interval > 0):
         raise ValueError(f"tau = {tau!r}, interval = {interval!r}: must be positive")
-    phi = np.exp(-interval / tau)
-    return float(np.sqrt(x.var() * (1 + phi) / ((1 - phi) * x.size)))
+    if variance is not None and not variance >= 0:
+        raise ValueError(f"variance = {variance!r}: must be ≥ 0")
+    n, phi = x.size, np.exp(-interval / tau)
+    factor = (1 + phi) / (1 - phi) - 2 * phi * (1 - phi**n) / (n * (1 - phi) ** 2)
+    return float(np.sqrt((x.var() if variance is None else variance) * factor / n))
 
 
 class TwoSampleTest(NamedTuple):
