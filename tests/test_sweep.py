@@ -58,9 +58,12 @@ def test_zipped_keys_vary_together_in_the_command_lines_order(tmp_path):
     own = sweep.points([("solutes.spring_k", [10.0, 100.0]), ("seed", [7, 3])], None, zipped=True)
     assert [(p.name, p.overrides) for p in own] == [("000_spring_k=10_seed=7", ("solutes.spring_k=10.0", "seed=7")),
                                                     ("001_spring_k=100_seed=3", ("solutes.spring_k=100.0", "seed=3"))]
-    for seeds, values, match in (([0], [7, 3], "with --seeds"), (None, [7, -1], "-1 is not an integer seed")):
+    for seeds, values, match in (([0], [7, 3], "with --seeds"), (None, [7, -1], "-1 is not an integer seed"),
+                                 (None, [7, True], "True is not an integer seed")):
         with pytest.raises(ConfigError, match=match):
             sweep.points([("solutes.spring_k", [10.0, 100.0]), ("seed", values)], seeds, zipped=True)
+    with pytest.raises(ConfigError, match="give the seeds"):
+        sweep.points([("solutes.spring_k", [10.0, 100.0])], None, zipped=True)
     with pytest.raises(ConfigError, match=r"same number of values \(solutes.count: 2, fluid.mu: 1\)"):
         sweep.points([("solutes.count", [3, 6]), ("fluid.mu", [1.0])], [0], zipped=True)
     args = parser().parse_args(["sweep", str(TINY), "--vary-log", "fluid.mu=1:4:2", "--vary", "solutes.count=3,6",

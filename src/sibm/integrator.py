@@ -363,7 +363,7 @@ class MultirateStepper(FluidSolveStepper):
     With ``fluid_solve`` the fluid part is the midpoint solve of :class:`FluidSolveStepper` with
     F(X_{n/2}) and H(X_{n/2}), the force and Hessian at one point: in a linear model that keeps
     the Gibbs variances to 1e-4 at every Δt tried, where the mean force F̄ biased the modes only
-    the fluid moves by up to −8 % (docs/multirate.md, "The linear case"). The explicit fluid part keeps F̄,
+    the fluid moves by up to −8 % (docs/multirate.md, "The whole step, linear case"). The explicit fluid part keeps F̄,
     which averages the stiff slip modes' fluctuating force that it cannot damp.
 
     The slip noise is averaged over consecutive draws (Leimkuhler–Matthews), chained across steps:

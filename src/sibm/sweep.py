@@ -95,16 +95,16 @@ def points(varied: list[tuple[str, list]], seeds: Optional[list[int]], zipped: b
     if zipped and len({len(v) for _, v in varied}) > 1:
         counts = ", ".join(f"{k}: {len(v)}" for k, v in varied)
         raise ConfigError(f"--zip varies the keys together, so each needs the same number of values ({counts})")
-    if "seed" in keys and not (zipped and seeds is None):
+    if ("seed" in keys) != (zipped and seeds is None):
         raise ConfigError("--vary seed=...: seeds are varied with --seeds, or as one of the keys of --zip (then "
-                          "without --seeds)")
+                          "without --seeds)" if "seed" in keys else "points: give the seeds, or zip a key 'seed'")
     combos = list(zip(*[v for _, v in varied])) if zipped else itertools.product(*[v for _, v in varied])
     out = []
     for i, combo in enumerate(itertools.product(combos, [None] if seeds is None else seeds)):
         (*values,), seed = combo
         chosen = dict(zip(keys, values))
         seed = chosen.pop("seed", seed)
-        if not isinstance(seed, int) or seed < 0:
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ConfigError(f"--vary seed=...: {seed!r} is not an integer seed ≥ 0")
         label = "_".join(f"{k.split('.')[-1]}={_label(v)}" for k, v in chosen.items())
         name = f"{i:03d}_{label}_seed={seed}" if label else f"{i:03d}_seed={seed}"
