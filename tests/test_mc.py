@@ -129,6 +129,41 @@ def test_non_finite_energies_are_rejected():
     assert not np.any(np.asarray(accepted)) and np.array_equal(np.asarray(X), np.asarray(X0))
 
 
+def test_a_restricted_chain_samples_the_gibbs_density_on_the_allowed_set():
+    """HMC then a dilation move, both restricted to |d| < a for a spring ½K|d|², d = X₁ − X₀: the
+    law of r = |d| is ∝ r² exp(−Kr²/2k_BT) on (0, a), so ⟨r²⟩ = (2k_BT/K) P(5/2, u)/P(3/2, u)·Γ(5/2)/Γ(3/2)
+    with u = Ka²/2k_BT (regularized lower incomplete gamma P). a = 1.2 (k_BT/K)^½ cuts off most of
+    the free law (⟨r²⟩ = 3k_BT/K), and no sample may leave the set."""
+    K, a = KT, 1.2  # unit variance per coordinate
+
+    def energy(X):
+        return 0.5 * K * jnp.sum((X[1] - X[0]) ** 2)
+
+    def allowed(X):
+        return jnp.sum((X[1] - X[0]) ** 2) < a**2
+
+    hmc = hmc_kernel(energy, KT, 0.3, 5, allowed=allowed)
+    dilate = dilation_kernel(energy, KT, 0.4, allowed=allowed)
+
+    def move(X, key):
+        X, hmc_accepted = hmc(X, key)
+        X, dilated = dilate(X, jax.random.fold_in(key, 1))
+        return X, jnp.stack([hmc_accepted, dilated])
+
+    X0 = jnp.asarray([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
+    _, r2, accepted = jax.jit(lambda X, k: sample(move, X, k, 40000, lambda X: jnp.sum((X[1] - X[0]) ** 2)))(
+        X0, jax.random.key(12))
+    r2 = np.asarray(r2)[1000:]
+    assert np.all(r2 < a**2)
+    u = K * a**2 / (2 * KT)
+    exact = 2 * KT / K * 1.5 * float(mpmath.gammainc(2.5, 0, u, regularized=True)
+                                     / mpmath.gammainc(1.5, 0, u, regularized=True))
+    est = mean_stderr(r2)
+    assert est.stderr < 0.01 * exact and abs(est.mean - exact) < Z3 * est.stderr, (est, exact)
+    rates = np.mean(np.asarray(accepted), axis=0)
+    assert 0.3 < rates[0] < 0.99 and 0.3 < rates[1] < 0.99, rates  # both moves move, and both are refused at times
+
+
 def test_default_step_size_is_the_curvature_rule():
     K = 1e5
     system = _dimers(4, K)
@@ -300,6 +335,31 @@ def test_stepper_samples_the_energy_at_the_time_of_its_step():
     _, rate_after = acceptance_rate(stepper, before, jax.random.key(9), 20)
     assert float(rate_after.hmc) == 1.0 and float(rate_before.hmc) < 0.5
     assert stepper.dilation_step == 0 and float(rate_after.dilation) == 0  # no membrane: no dilation moves
+
+
+def test_the_reference_of_a_run_is_restricted_to_the_states_its_guards_accept():
+    """42 vertices at R = 35 nm with 12 solutes and the default 15 k_BT barrier, whose weakest
+    crossing falls below 1 k_BT as the vesicle swells (tests/test_vesicle_model.py): the chain of
+    the energy alone lets a solute out within a few hundred moves, and the run's escape guard stops
+    it; the builder's chain, restricted to what the guards accept, runs on with every solute inside."""
+    import dataclasses
+
+    from sibm.run import BlockRunner, DivergenceError
+
+    sim = build(parse_config({
+        "grid": {"N": 16, "L": 125.0}, "time": {"scheme": "mc"},
+        "membrane": {"enabled": True, "subdivisions": 1, "radius": 35.0, "kappa_b": 5e6, "kappa_s": 1e5},
+        "solutes": {"count": 12}, "confinement": {"kind": "membrane"}}))
+    assert len(sim.stepper.restriction) == len(sim.guards) and "a solute left its confinement" in sim.messages
+
+    def run(stepper):
+        runner = BlockRunner(stepper, sim.key, lambda st, s: {}, 50, sim.status, sim.messages, record_after=True)
+        return runner(stepper.init(sim.X0), 8)
+
+    with pytest.raises(DivergenceError, match="a solute left its confinement"):
+        run(dataclasses.replace(sim.stepper, restriction=()))
+    result = run(sim.stepper)
+    assert int(result.state.step) == 400 and int(sim.status(sim.stepper, result.state)) == 0
 
 
 def test_create_checks_its_settings(membrane_stepper):

@@ -130,12 +130,14 @@ def build(config: RunConfig) -> Simulation:
                             tuple(terms), jnp.asarray(mobility), mesh)
     fluid = Fluid(grid, cfg.fluid.rho, cfg.fluid.mu, cfg.kT, c, cfg.fluid.thermal)
     X0 = np.concatenate([membrane, solutes])
+    guards = _guards(cfg, system, center, cells)
     options = {}
     if cfg.time.scheme == "explicit":
         options = dict(slip_noise=cfg.time.slip_noise)
     if cfg.time.scheme == "mc":
         options = dict(step_size=cfg.mc.step_size, leapfrog_steps=cfg.mc.leapfrog_steps, jitter=cfg.mc.jitter,
-                       solute_step_size=cfg.mc.solute_step_size, dilation_step=cfg.mc.dilation_step, X=X0)
+                       solute_step_size=cfg.mc.solute_step_size, dilation_step=cfg.mc.dilation_step, X=X0,
+                       restriction=tuple(guard.failed for guard in guards))
     if cfg.time.scheme == "multirate":
         options = dict(slip_substeps=cfg.multirate.slip_substeps, X=X0, fluid_solve=cfg.solves,
                        tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations)
@@ -145,8 +147,7 @@ def build(config: RunConfig) -> Simulation:
                        X=X0)
     stepper = make_stepper(fluid, system, cfg.time.dt, cfg.time.scheme, **options)
     key, key_initial = jax.random.split(_replica_key(cfg))
-    return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system),
-                      _guards(cfg, system, center, cells))
+    return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system), guards)
 
 
 def _replica_key(cfg: RunConfig):

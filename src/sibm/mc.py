@@ -91,11 +91,13 @@ def _check_settings(leapfrog_steps: int, jitter: float):
 
 
 def hmc_kernel(energy: Callable, kT: float, step_size, leapfrog_steps: int = LEAPFROG_STEPS,
-               jitter: float = JITTER, step_scale=None) -> Callable:
+               jitter: float = JITTER, step_scale=None, allowed: Callable = None) -> Callable:
     """One exact HMC move for the density exp(−energy(X)/kT): a pure ``(X, key) -> (X_new,
     accepted)``, ``energy(X) -> scalar``. ``leapfrog_steps`` = 1 is MALA. ``step_scale`` (M,)
     multiplies the step of each point (the leapfrog of the variables X_i/s_i with identity mass, a
-    constant linear change of variables, so the chain stays exact); None is 1 for all."""
+    constant linear change of variables, so the chain stays exact); None is 1 for all.
+    ``allowed(X) -> bool`` restricts the density to a set A: a proposal outside A is rejected,
+    which is the Metropolis test for exp(−energy/kT)·1_A (the chain must start in A)."""
     _check_settings(leapfrog_steps, jitter)
     potential = jax.value_and_grad(lambda X: energy(X) / kT)
     scale = 1.0 if step_scale is None else jnp.asarray(step_scale, dtype=jnp.float64)[:, None]
@@ -117,6 +119,8 @@ def hmc_kernel(energy: Callable, kT: float, step_size, leapfrog_steps: int = LEA
         log_ratio = (U0 + 0.5 * jnp.sum(p0**2)) - (U1 + 0.5 * jnp.sum(p**2))
         log_ratio = jnp.where(jnp.isfinite(log_ratio), log_ratio, -jnp.inf)
         accepted = jnp.log(jax.random.uniform(key_accept, (), X.dtype)) < log_ratio
+        if allowed is not None:
+            accepted = accepted & allowed(x)
         return jnp.where(accepted, x, X), accepted
 
     return kernel
@@ -126,7 +130,7 @@ DILATION_FACTOR = 2.0
 """c of the default dilation step δ = c·f''(0)^{-½} (:func:`default_dilation_step`)."""
 
 
-def dilation_kernel(energy: Callable, kT: float, dilation_step) -> Callable:
+def dilation_kernel(energy: Callable, kT: float, dilation_step, allowed: Callable = None) -> Callable:
     """One exact dilation move for exp(−energy(X)/kT): ``(X, key) -> (X_new, accepted)``.
 
     All M points are scaled about their centroid c, X' = c + λ(X − c), with ln λ uniform in
@@ -134,7 +138,8 @@ def dilation_kernel(energy: Callable, kT: float, dilation_step) -> Callable:
     coordinates, so its Jacobian is λ^{3(M−1)} and the Metropolis ratio is
     λ^{3(M−1)} exp(−ΔẼ/k_BT). The membrane's area is its slow variable under HMC (docs/mc.md);
     bending (2.4) and shear (2.9) are scale invariant (2.11), so this move changes only the
-    tension, the scale-entropy term and the solutes' wall energy, and large moves are accepted."""
+    tension, the scale-entropy term and the solutes' wall energy, and large moves are accepted.
+    ``allowed`` restricts the density to a set as in :func:`hmc_kernel`."""
 
     def kernel(X, key):
         key_scale, key_accept = jax.random.split(key)
@@ -144,6 +149,8 @@ def dilation_kernel(energy: Callable, kT: float, dilation_step) -> Callable:
         log_ratio = 3 * (X.shape[0] - 1) * log_scale - (energy(Y) - energy(X)) / kT
         log_ratio = jnp.where(jnp.isfinite(log_ratio), log_ratio, -jnp.inf)
         accepted = jnp.log(jax.random.uniform(key_accept, (), X.dtype)) < log_ratio
+        if allowed is not None:
+            accepted = accepted & allowed(Y)
         return jnp.where(accepted, Y, X), accepted
 
     return kernel
@@ -277,9 +284,12 @@ class MonteCarloStepper:
     :class:`sibm.integrator.ExplicitStepper`: ``step(state, key)`` is one HMC move of X at time
     ``state.step·dt`` (membrane vertices at step ``step_size``, solutes at ``solute_step_size``),
     then, when ``dilation_step`` > 0, one dilation move (:func:`dilation_kernel`); û stays zero.
-    Each kernel keeps the Gibbs distribution, so their composition does. ``coefficients`` are the
-    fluid's, for observables of the force density such as the pressure (3.49)
-    (:func:`sibm.observables.pressure_field`)."""
+    Each kernel keeps the Gibbs distribution, so their composition does. ``restriction`` holds
+    ``failed(system, state) -> bool`` checks (the run's guards, :class:`sibm.run.Guard`): a
+    proposal that fails one is rejected, so the chain samples the Gibbs distribution restricted to
+    the states a dynamic run's guards accept (docs/mc.md, "The confined ensemble").
+    ``coefficients`` are the fluid's, for observables of the force density such as the pressure
+    (3.49) (:func:`sibm.observables.pressure_field`)."""
 
     scheme: ClassVar[str] = "mc"
     fluid: Fluid = _static()
@@ -289,13 +299,14 @@ class MonteCarloStepper:
     jitter: float = _static(default=JITTER)
     solute_step_size: float = _static(default=None)
     dilation_step: float = _static(default=0.0)
+    restriction: tuple = _static(default=())
     coefficients: FluidCoefficients = None
     system: ImmersedSystem = None
 
     @classmethod
     def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, step_size=None,
                leapfrog_steps: int = LEAPFROG_STEPS, jitter: float = JITTER, solute_step_size=None,
-               dilation_step=None, X=None):
+               dilation_step=None, X=None, restriction=()):
         """The sampler at k_BT = ``fluid.kT``. Without ``step_size``, :func:`default_step_size` at
         ``X`` (required then); without ``solute_step_size``, ``step_size``; without
         ``dilation_step``, :func:`default_dilation_step` at ``X`` when the system has a membrane
@@ -320,21 +331,33 @@ class MonteCarloStepper:
         _check_settings(leapfrog_steps, jitter)
         coefficients = fluid_coefficients(fluid.grid, fluid.rho, fluid.mu, fluid.kT, dt)
         return cls(fluid, float(dt), float(step_size), int(leapfrog_steps), float(jitter), float(solute_step_size),
-                   float(dilation_step), coefficients, system)
+                   float(dilation_step), tuple(restriction), coefficients, system)
 
     def init(self, X, u_hat=None) -> State:
         """Points at ``X`` (M, 3); û = 0 whatever ``u_hat`` (the fluid is not sampled)."""
         u_hat = jnp.zeros((3,) + self.fluid.grid.spectral_shape, dtype=jnp.complex128)
         return State(u_hat, jnp.asarray(X, dtype=jnp.float64).reshape(-1, 3), jnp.asarray(0, dtype=jnp.int64))
 
-    def kernel(self, t) -> Callable:
-        """The HMC move ``(X, key) -> (X_new, accepted)`` for Ẽ at time t."""
+    def allowed(self, state: State) -> Callable:
+        """``X -> bool``: the positions X, with the rest of ``state``, pass every check of the
+        restriction; None when there is none."""
+        if not self.restriction:
+            return None
+
+        def allowed(X):
+            trial = State(state.u_hat, X, state.step)
+            return ~jnp.any(jnp.stack([failed(self.system, trial) for failed in self.restriction]))
+
+        return allowed
+
+    def kernel(self, t, allowed: Callable = None) -> Callable:
+        """The HMC move ``(X, key) -> (X_new, accepted)`` for Ẽ at time t, restricted to ``allowed``."""
         step_scale = None
         if self.solute_step_size != self.step_size:
             step_scale = np.concatenate([np.ones(self.system.n_membrane),
                                          np.full(self.system.n_solutes, self.solute_step_size / self.step_size)])
         return hmc_kernel(lambda X: self.system.energy(X, t), self.fluid.kT, self.step_size,
-                          self.leapfrog_steps, self.jitter, step_scale)
+                          self.leapfrog_steps, self.jitter, step_scale, allowed)
 
     def force_density(self, X, t):
         """:func:`sibm.integrator.force_density` of this fluid and system (for the observables)."""
@@ -342,12 +365,12 @@ class MonteCarloStepper:
 
     def move(self, state: State, key):
         """(next state, :class:`Acceptance`) of one step: the HMC move, then the dilation move."""
-        t = state.step * self.dt
-        X, accepted = self.kernel(t)(state.X, key)
+        t, allowed = state.step * self.dt, self.allowed(state)
+        X, accepted = self.kernel(t, allowed)(state.X, key)
         dilated = jnp.asarray(False)
         if self.dilation_step > 0:
-            X, dilated = dilation_kernel(lambda X: self.system.energy(X, t), self.fluid.kT, self.dilation_step)(
-                X, jax.random.fold_in(key, 1))
+            X, dilated = dilation_kernel(lambda X: self.system.energy(X, t), self.fluid.kT, self.dilation_step,
+                                         allowed)(X, jax.random.fold_in(key, 1))
         return State(state.u_hat, X, state.step + 1), Acceptance(accepted, dilated)
 
     def step(self, state: State, key, next_key=None) -> State:
