@@ -38,8 +38,8 @@ def _monte_carlo(tmp_path, data, moves):
                 output={"every": 5, "snapshot_every": moves, "checkpoint_every": moves, "equilibration": moves / 5})
 
 
-def _assert_same_equilibrium(dynamic, reference):
-    for name in ("radius", "energy_tension"):  # R_V and σA
+def _assert_same_equilibrium(dynamic, reference, series=("radius", "energy_tension")):  # R_V and σA
+    for name in series:
         c = compare(dynamic[name], reference[name])
         assert abs(c.z) < 3 and c.ks.p_value > 0.01, (name, c)
 
@@ -99,3 +99,23 @@ def test_larger_vesicle_samples_the_monte_carlo_equilibrium_at_a_short_step(tmp_
     reference = _run(tmp_path, "mc", data, time={"scheme": "mc", "dt": 1.0, "steps": 20000},
                      output={"every": 5, "snapshot_every": 5000, "checkpoint_every": 2000, "equilibration": 2000.0})
     _assert_same_equilibrium(dynamic, reference)
+
+
+@pytest.mark.slow
+def test_stiff_vesicle_samples_the_monte_carlo_equilibrium_with_the_multirate_step(tmp_path):
+    """docs/validation/vesicle162_normal.toml: 162 vertices, 25 solutes, Table 2's σ and κ_s, κ_b =
+    20 k_BT, normal slip, where the explicit step needs Δt ≲ 0.02 ns. The multirate step at Δt =
+    1 ns, 20 000 ns with the first 1000 dropped, against the 20 000 Monte Carlo moves of the
+    config's header: R_V, σA and the shear energy within 3 SE (measured with the same commands,
+    2026-12-19: R_V 57.76 ± 0.70 against 57.76 ± 0.11 nm, σA z = −0.04, shear z = +1.2;
+    docs/multirate.md). With the mean force F̄ in the fluid solve the shear energy was 4.1 SE hot.
+    About 50 minutes on two cores."""
+    import tomllib
+    from pathlib import Path
+
+    data = tomllib.loads((Path(__file__).resolve().parents[1] / "docs" / "validation" / "vesicle162_normal.toml").read_text())
+    dynamic = _run(tmp_path, "sibm", data, time={"scheme": "multirate"},
+                   output={"checkpoint_every": 500, "snapshot_every": 500, "equilibration": 1000.0})
+    data["mc"] = {"leapfrog_steps": 60, "step_size": 0.014, "solute_step_size": 0.3}
+    reference = _run(tmp_path, "mc", data, time={"scheme": "mc"})
+    _assert_same_equilibrium(dynamic, reference, ("radius", "energy_tension", "energy_shear"))
