@@ -1,6 +1,6 @@
 """The SIBM's stationary law is the Gibbs law of its energy: a small vesicle with solutes, run by the
-explicit and by the multirate step, against the Monte Carlo reference of the same config
-(docs/theory.md, "SIBM against Monte Carlo"; docs/multirate.md)."""
+explicit and by the multirate step, and (slow) larger and stiffer ones, against the Monte Carlo
+reference of the same config (docs/theory.md, "SIBM against Monte Carlo"; docs/multirate.md)."""
 
 import pytest
 
