@@ -147,6 +147,13 @@ class ImplicitMargins(NamedTuple):
 DENSE_MARGINS = 300
 """Up to this many coordinates :func:`implicit_margins` uses dense eigenvalues."""
 
+SMALLEST_END_SHIFT = 1.0
+"""The shift c of the solve for the smallest eigenvalue x of ½a, found as that of ½a + cI: ARPACK's
+relative tolerance then bounds the error by tolerance × |x + c| instead of tolerance × |x|, which
+near the zero modes (x ≈ 0) asked for machine precision and took 15× the products (751 against
+51 on the 642-vertex vesicle with normal slip, fluid channel). c = 1 makes the error relative to the
+distance from the singular x = −1."""
+
 
 def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_below: Optional[int] = None
                      ) -> ImplicitMargins:
@@ -154,8 +161,10 @@ def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_
     by jitted JAX products. The slip operator is symmetrized as B H B with B = (½ δt Υ⁻¹)^½ (same
     nonzero eigenvalues); the fluid one is not symmetric in the coordinates (its eigenvalues are
     real, those of the symmetric M_f^½ H M_f^½), so its extremes come from the non-symmetric
-    solver and are rounded to their real parts. Below ``dense_below`` coordinates (default
-    ``DENSE_MARGINS``) the operators are formed densely instead."""
+    solver and are rounded to their real parts. The largest ends are found to relative
+    ``tolerance``, the smallest, which lie near the zero modes, to ``tolerance`` × |x + 1|: the
+    solve runs on the operator + I (:data:`SMALLEST_END_SHIFT`), where x = −1 is singular. Below
+    ``dense_below`` coordinates (default ``DENSE_MARGINS``) the operators are formed densely instead."""
     from scipy.sparse.linalg import LinearOperator, eigs, eigsh
 
     from sibm.coupling import make_stencil
@@ -170,22 +179,24 @@ def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_
     fluid_op = jax.jit(lambda v: -0.5 * fluid(minus_hessian(v.reshape(shape))).reshape(-1))
     slip_op = jax.jit(lambda v: -slip_root(minus_hessian(slip_root(v.reshape(shape), 0.5 * delta)), 0.5 * delta).reshape(-1))
 
-    def operator(f):
-        return LinearOperator((n, n), matvec=lambda v: np.asarray(f(jnp.asarray(v, dtype=jnp.float64))), dtype=np.float64)
-
     if n <= (DENSE_MARGINS if dense_below is None else dense_below):  # ARPACK wants n ≫ k = 1
-        ends = []
+        extremes = []
         for f in (fluid_op, slip_op):
             eig = np.linalg.eigvals(np.stack([np.asarray(f(jnp.eye(n)[i])) for i in range(n)], axis=1)).real
-            ends += [float(eig.min()), float(eig.max())]
-        return ImplicitMargins(*ends)
+            extremes += [float(eig.min()), float(eig.max())]
+        return ImplicitMargins(*extremes)
     start = np.random.default_rng(0).normal(size=n)
-    slip_ends = [float(eigsh(operator(slip_op), k=1, which=w, tol=tolerance, v0=start, return_eigenvectors=False)[0])
-                 for w in ("SA", "LA")]
-    fluid_ends = [float(np.real(eigs(operator(fluid_op), k=1, which=w, tol=tolerance, v0=start,
-                                     return_eigenvectors=False)[0])) for w in ("SR", "LR")]
-    return ImplicitMargins(fluid_ends[0], fluid_ends[1], slip_ends[0], slip_ends[1])
 
+    def extreme(f, solver, which, shift=0.0):
+        """The eigenvalue ``which`` of f, solved on f + shift I."""
+        matvec = lambda v: np.asarray(f(jnp.asarray(v, dtype=jnp.float64))) + shift * v  # noqa: E731
+        value = solver(LinearOperator((n, n), matvec=matvec, dtype=np.float64), k=1, which=which, tol=tolerance,
+                       v0=start, return_eigenvectors=False)[0]
+        return float(np.real(value)) - shift
+
+    fluid_ends = extreme(fluid_op, eigs, "SR", SMALLEST_END_SHIFT), extreme(fluid_op, eigs, "LR")
+    slip_ends = extreme(slip_op, eigsh, "SA", SMALLEST_END_SHIFT), extreme(slip_op, eigsh, "LA")
+    return ImplicitMargins(*fluid_ends, *slip_ends)
 
 
 def fastest_slip_rate(system, X, t: float = 0.0, tolerance: float = 1e-3, dense_below: Optional[int] = None) -> float:
