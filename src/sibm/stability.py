@@ -149,9 +149,9 @@ DENSE_MARGINS = 300
 
 SMALLEST_END_SHIFT = 1.0
 """The shift c of the solve for the smallest eigenvalue x of ½a, found as that of ½a + cI: ARPACK's
-relative tolerance then bounds the error by tolerance × |x + c| instead of tolerance × |x|, which
-near the zero modes (x ≈ 0) asked for machine precision and took 15× the products (751 against
-51 on the 642-vertex vesicle with normal slip, fluid channel). c = 1 makes the error relative to the
+relative convergence test is then relative to |x + c| instead of |x|, which near the zero modes
+(x ≈ 0) asked for machine precision and took 15× the products (751 against 51 on the 642-vertex
+vesicle with normal slip, fluid channel; docs/implicit.md). c = 1 makes it relative to the
 distance from the singular x = −1."""
 
 
@@ -162,7 +162,7 @@ def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_
     nonzero eigenvalues); the fluid one is not symmetric in the coordinates (its eigenvalues are
     real, those of the symmetric M_f^½ H M_f^½), so its extremes come from the non-symmetric
     solver and are rounded to their real parts. The largest ends are found to relative
-    ``tolerance``, the smallest, which lie near the zero modes, to ``tolerance`` × |x + 1|: the
+    ``tolerance``, the smallest, which lie near the zero modes, to ``tolerance`` relative to |x + 1|: the
     solve runs on the operator + I (:data:`SMALLEST_END_SHIFT`), where x = −1 is singular. Below
     ``dense_below`` coordinates (default ``DENSE_MARGINS``) the operators are formed densely instead."""
     from scipy.sparse.linalg import LinearOperator, eigs, eigsh
