@@ -3,6 +3,7 @@ where the explicit step diverges, the fluid's temperature under it, the automati
 substeps, the config's checks, and resume bit for bit."""
 
 import importlib.util
+from dataclasses import replace
 from pathlib import Path
 
 import jax
@@ -14,9 +15,10 @@ from sibm.builder import build
 from sibm.cli import EXIT_UNSTABLE, main
 from sibm.config import load_config, parse_config
 from sibm.grid import in_K, unique_mode_mask
-from sibm.integrator import SLIP_RATE_STEP, MultirateStepper
+from sibm.integrator import SLIP_RATE_STEP, MultirateStepper, advance
 from sibm.mesh import vertex_normals
 from sibm.run import DivergenceError
+from sibm.solutes import neighbour_lists_hold
 from sibm.stability import fastest_slip_rate
 from sibm.statistics import mean_stderr
 
@@ -155,3 +157,29 @@ def test_fastest_slip_rate_is_the_largest_eigenvalue_of_the_slip_mobility_times_
     exact = np.abs(np.linalg.eigvals(mobility @ hessian)).max()
     np.testing.assert_allclose(fastest_slip_rate(sim.system, X, tolerance=1e-10, dense_below=0), exact, rtol=1e-6)
     np.testing.assert_allclose(fastest_slip_rate(sim.system, X), exact, rtol=1e-8)  # dense
+
+
+def test_neighbour_lists_leave_the_multirate_step_unchanged():
+    """Two steps with the substeps' Θ over neighbour lists (the default) against all pairs, solutes
+    placed one c inside random vertices: the same positions to rounding, and the lists held."""
+    config = parse_config({"grid": {"N": 32, "L": 200.0}, "time": {"scheme": "multirate", "steps": 2},
+                           "membrane": {"enabled": True, "subdivisions": 3, "radius": 60.0, "gamma": 5e6},
+                           "solutes": {"count": 20}, "confinement": {"kind": "membrane"}})
+    sim = build(config)
+    system, n_v = sim.system, sim.system.n_membrane
+    assert system.term("interaction").params["listing"] is not None
+    X = np.array(sim.X0)
+    center, vertices = X[:n_v].mean(axis=0), X[np.random.default_rng(4).integers(0, n_v, system.n_solutes)]
+    X[n_v:] = vertices - config.c * (vertices - center) / np.linalg.norm(vertices - center, axis=1, keepdims=True)
+    state = sim.stepper.init(jnp.asarray(X))
+    assert float(system.term("interaction")(system.split(state.X))) > 0
+    unlisted = system.without_neighbour_lists()
+    assert "neighbours" not in unlisted.with_neighbour_lists(state.X).term("interaction").params
+    runs = [jax.jit(lambda s, st=st: advance(st, s, sim.key, 2))(state)
+            for st in (sim.stepper, replace(sim.stepper, system=unlisted))]
+    moved = np.abs(np.asarray(runs[0].X) - X).max()
+    assert moved > 0.1
+    np.testing.assert_allclose(runs[0].X, runs[1].X, rtol=0, atol=1e-9 * moved)
+    lists = system.with_neighbour_lists(state.X).term("interaction").params["neighbours"]
+    points = system.split(runs[0].X)
+    assert bool(neighbour_lists_hold(lists, points.membrane, points.solutes, config.c, config.grid.L))

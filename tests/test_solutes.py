@@ -5,16 +5,23 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from sibm.energy import Points
 from sibm.mesh import icosphere, total_area
+from sibm.terms import membrane_wall
 from sibm.solutes import (
     CELL_AREA_FACTOR,
     CELL_SLOT_COST,
     barrier_climbs,
     cell_overflow,
     make_cell_grid,
+    minimum_image,
+    nearest_vertices,
+    neighbour_lists_hold,
+    neighbour_rule,
     spring_energy,
     wall_energy_all_pairs,
     wall_energy_cells,
+    wall_energy_listed,
     wall_strength_for_barrier,
     well_energy,
     well_strength_for_barrier,
@@ -54,6 +61,73 @@ def test_cell_list_equals_all_pairs(center):
     assert not bool(cell_overflow(Xj, cells))
     crowded = np.concatenate([X, np.repeat(X[:1], cells.capacity + 1, axis=0)])
     assert bool(cell_overflow(jnp.asarray(crowded), cells))
+
+
+def _listed_vesicle(center=np.full(3, L / 2)):
+    X, mesh = _vesicle(center)
+    P = _solutes_near(X, 60, seed=2)
+    rule = neighbour_rule(len(X), len(P), float(total_area(jnp.asarray(X), mesh)) / len(X), C)
+    return jnp.asarray(X), jnp.asarray(P), rule
+
+
+@pytest.mark.parametrize("center", [np.full(3, L / 2), np.array([1.0, L - 2.0, 0.5])])
+def test_neighbour_lists_hold_exactly_the_vertices_within_their_radius(center):
+    """Each solute's list is the set of vertices within 4c (its room: twice a flat membrane's), the
+    reach is the radius, and the energy and both gradients over the lists are all pairs' (across the
+    periodic boundary too)."""
+    X, P, rule = _listed_vesicle(center)
+    assert rule.radius == 4 * C and 2 * rule.count <= len(X)
+    lists = nearest_vertices(X, P, rule, L)
+    distance = np.linalg.norm(np.asarray(minimum_image(P[:, None] - X[None], L)), axis=-1)
+    for row, vertex, listed in zip(distance, np.asarray(lists.vertex), np.asarray(lists.listed)):
+        assert set(vertex[listed]) == set(np.flatnonzero(row < rule.radius))
+    np.testing.assert_array_equal(lists.reach, rule.radius)
+    assert bool(neighbour_lists_hold(lists, X, P, C, L))
+    e_all, e_listed = wall_energy_all_pairs(X, P, 3.0, C, L), wall_energy_listed(X, P, 3.0, C, L, lists)
+    assert float(e_all) > 0 and abs(float(e_listed) - float(e_all)) < 1e-12 * float(e_all)
+    for argnum in (0, 1):
+        g_all = jax.grad(wall_energy_all_pairs, argnums=argnum)(X, P, 3.0, C, L)
+        g_listed = jax.grad(wall_energy_listed, argnums=argnum)(X, P, 3.0, C, L, lists)
+        np.testing.assert_allclose(g_listed, g_all, atol=1e-12 * np.abs(g_all).max())
+
+
+def test_a_full_list_reaches_to_the_nearest_vertex_it_leaves_out():
+    """A list with room for 3 holds the first 3 vertices within its radius in index order."""
+    X, P, rule = _listed_vesicle()
+    short = type(rule)(3, rule.radius)
+    lists = nearest_vertices(X, P, short, L)
+    distance = np.linalg.norm(np.asarray(minimum_image(P[:, None] - X[None], L)), axis=-1)
+    for row, vertex, reach in zip(distance, np.asarray(lists.vertex), np.asarray(lists.reach)):
+        inside = np.flatnonzero(row < rule.radius)
+        np.testing.assert_array_equal(vertex, inside[:3])
+        assert reach == pytest.approx(row[inside[3:]].min() if len(inside) > 3 else rule.radius, rel=1e-12)
+
+
+def test_neighbour_lists_hold_until_the_triangle_inequality_says_a_pair_may_have_entered():
+    """Moving one solute by reach − 2c ∓ 0.01 nm, or one vertex by as much, keeps or breaks the lists."""
+    X, P, rule = _listed_vesicle()
+    lists = nearest_vertices(X, P, rule, L)
+    margin = rule.radius - 2 * C
+    u = np.array([0.6, -0.8, 0.0])
+    for step, holds in ((margin - 0.01, True), (margin + 0.01, False)):
+        assert bool(neighbour_lists_hold(lists, X, P.at[5].add(step * u), C, L)) is holds
+        assert bool(neighbour_lists_hold(lists, X.at[17].add(step * u), P, C, L)) is holds
+
+
+def test_the_listed_interaction_falls_back_to_all_pairs_where_its_lists_no_longer_hold():
+    """With lists built elsewhere (the solutes since moved onto other vertices), the listed sum alone
+    is wrong, and the term (terms.membrane_wall) is still the exact energy and gradient."""
+    X, P, rule = _listed_vesicle()
+    P_new = _solutes_near(np.asarray(X), 60, seed=3)
+    stale = nearest_vertices(X, P, rule, L)
+    params = {"strength": 3.0, "c": C, "L": L, "cells": None}
+    exact = lambda P_: membrane_wall(Points(X, P_), params, 0.0)  # noqa: E731
+    listed = lambda P_: membrane_wall(Points(X, P_), {**params, "neighbours": stale}, 0.0)  # noqa: E731
+    assert not bool(neighbour_lists_hold(stale, X, jnp.asarray(P_new), C, L))
+    assert abs(float(wall_energy_listed(X, jnp.asarray(P_new), 3.0, C, L, stale)) - float(exact(P_new))) > 0.1 * float(exact(P_new))
+    for P_ in (P, jnp.asarray(P_new)):
+        assert abs(float(listed(P_)) - float(exact(P_))) <= 1e-12 * float(exact(P_))
+        np.testing.assert_allclose(jax.grad(listed)(P_), jax.grad(exact)(P_), atol=1e-12 * np.abs(jax.grad(exact)(P_)).max())
 
 
 def test_wall_forces_match_differences_and_obey_newtons_third_law():

@@ -38,7 +38,7 @@ from sibm.run import (
     membrane_escape_guard,
     solver_guard,
 )
-from sibm.solutes import make_cell_grid
+from sibm.solutes import make_cell_grid, neighbour_rule
 from sibm.terms import TERMS, Context
 from sibm.theory import sphere_radius
 
@@ -114,11 +114,12 @@ def build(config: RunConfig) -> Simulation:
         membrane = center + cfg.membrane.radius * V
         reference = reference_geometry(jnp.asarray(membrane), mesh)
     solutes = _initial_solutes(cfg, center)
-    cells = None
+    cells = listing = None
     if cfg.confinement.kind == "membrane":
         area_per_vertex = float(total_area(jnp.asarray(membrane), mesh)) / len(membrane)
         cells = make_cell_grid(membrane, c, cfg.grid.L, area_per_vertex=area_per_vertex)
-    context = Context(cfg, membrane, mesh, reference, center, cells)
+        listing = neighbour_rule(len(membrane), len(solutes), area_per_vertex, c)
+    context = Context(cfg, membrane, mesh, reference, center, cells, listing)
     terms = []
     for spec in TERMS:
         params = spec.params(context)

@@ -10,13 +10,14 @@ config switches on is decided in one place, :mod:`sibm.terms`.
 static (changing them recompiles), the parameters, the mesh topology and the mobilities are traced.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 
 from sibm.mesh import Mesh, vertex_normals
+from sibm.solutes import nearest_vertices
 
 SLIP_MODELS = ("isotropic", "normal")
 
@@ -88,6 +89,30 @@ class ImmersedSystem:
     def energy(self, X, t=0.0):
         """Ẽ(X) of (3.37)."""
         return sum(self.energy_parts(X, t).values(), jnp.asarray(0.0))
+
+    def with_neighbour_lists(self, X) -> "ImmersedSystem":
+        """The same system with the neighbour lists of every term whose parameters carry a
+        ``listing`` rule (Θ, :func:`sibm.solutes.nearest_vertices`) built at X: the same energy,
+        cheaper near X (each term falls back to its unlisted sum where its lists no longer hold)."""
+        points = self.split(X)
+
+        def listed(term):
+            rule = term.params.get("listing") if isinstance(term.params, dict) else None
+            if rule is None:
+                return term
+            lists = nearest_vertices(points.membrane, points.solutes, rule, term.params["L"])
+            return replace(term, params={**term.params, "neighbours": lists})
+
+        return replace(self, terms=tuple(listed(term) for term in self.terms))
+
+    def without_neighbour_lists(self) -> "ImmersedSystem":
+        """The same system with no term listing its pairs (:meth:`with_neighbour_lists` is then itself)."""
+        def unlisted(term):
+            if isinstance(term.params, dict) and term.params.get("listing") is not None:
+                return replace(term, params={**term.params, "listing": None})
+            return term
+
+        return replace(self, terms=tuple(unlisted(term) for term in self.terms))
 
     def forces(self, X, t=0.0):
         """F = −∇_X Ẽ(X), eq. (3.38)."""

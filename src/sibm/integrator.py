@@ -17,7 +17,7 @@ and can be continued from any step bit for bit. A step also receives the next st
 which the averaged slip noise draws 𝒩ⁿ⁺¹ (the same draw that step n + 1 then uses as its 𝒩ⁿ).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import Callable, ClassVar, NamedTuple, Optional
 
@@ -368,7 +368,8 @@ class MultirateStepper(FluidSolveStepper):
 
     The slip noise is averaged over consecutive draws (Leimkuhler–Matthews), chained across steps:
     𝒩_n of step n is 𝒩_0 of step n + 1 (:meth:`draw_keys`). Every substep takes the energy at the
-    step's start time t (as the implicit step's substeps do). The fluid solve is the default for
+    step's start time t (as the implicit step's substeps do), and Θ over the solutes' neighbour
+    lists built at the step's start (exact, docs/solutes.md). The fluid solve is the default for
     normal slip, whose in-plane modes only the fluid moves; without it, the explicit (3.58)–(3.60)."""
 
     scheme: ClassVar[str] = "multirate"
@@ -395,12 +396,13 @@ class MultirateStepper(FluidSolveStepper):
     def init(self, X, u_hat=None) -> State:
         return super().init(X, u_hat) if self.fluid_solve else ExplicitStepper.init(self, X, u_hat)
 
-    def _slip_substeps(self, X, xi, keys, t, delta):
-        """Explicit slip substeps with averaged noise, one per key (the key of the next draw);
-        returns (X, the last draw, the sum of the forces)."""
+    def _slip_substeps(self, system, X, xi, keys, t, delta):
+        """Explicit slip substeps with averaged noise, one per key (the key of the next draw), the
+        forces of ``system`` (this step's, with its neighbour lists); returns (X, the last draw,
+        the sum of the forces)."""
         def substep(carry, key):
             X, xi, F_sum = carry
-            F = self.system.forces(X, t)
+            F = system.forces(X, t)
             xi_next = jax.random.normal(key, X.shape)
             X, _ = self.slip_update(X, 0.5 * (xi + xi_next), F, delta, base=X)
             return (X, xi_next, F_sum + F), None
@@ -425,7 +427,8 @@ class MultirateStepper(FluidSolveStepper):
         key_fluid = jax.random.split(key)[0]
         draws = self.draw_keys(key, next_key)
         xi = jax.random.normal(draws[0], state.X.shape)
-        X, xi, F_sum = self._slip_substeps(state.X, xi, draws[1: n // 2 + 1], t, delta)
+        system = self.system.with_neighbour_lists(state.X)  # built once, for the step's substeps
+        X, xi, F_sum = self._slip_substeps(system, state.X, xi, draws[1: n // 2 + 1], t, delta)
         stencil = make_stencil(X, self.fluid.grid, self.fluid.kernel_width)
         solver = None
         if self.fluid_solve:  # the midpoint solve linearizes at X_{n/2}, so its force is F(X_{n/2})
@@ -434,7 +437,7 @@ class MultirateStepper(FluidSolveStepper):
             solver = self.solver_stats(state, info.iterations, info.residual)
         else:
             u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F_sum / (n // 2), stencil)
-        X, _, _ = self._slip_substeps(X + dX_fluid, xi, draws[n // 2 + 1:], t, delta)
+        X, _, _ = self._slip_substeps(system, X + dX_fluid, xi, draws[n // 2 + 1:], t, delta)
         return State(u_next, X, state.step + 1, solver)
 
 
@@ -500,6 +503,9 @@ def simulate(stepper, state: State, key, n_records: int, record_every: int, obse
 def simulate_batch(stepper, states: State, keys, n_records: int, record_every: int, observe: Callable,
                    accumulate: Optional[Callable] = None, record_after: bool = False):
     """:func:`simulate` of independent replicas, their states and keys stacked on a leading axis,
-    as one vmapped program (the same stepper for all); the results are stacked likewise."""
+    as one vmapped program (the same stepper for all); the results are stacked likewise. Without
+    neighbour lists: under ``vmap`` the ``lax.cond`` of their fallback evaluates both branches, so
+    they would cost more than they save (docs/solutes.md)."""
+    stepper = replace(stepper, system=stepper.system.without_neighbour_lists())
     return jax.vmap(lambda s, k: simulate(stepper, s, k, n_records, record_every, observe, accumulate, record_after))(
         states, keys)

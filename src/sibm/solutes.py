@@ -143,6 +143,75 @@ def wall_energy_cells(X_membrane, X_solutes, strength, c, cells: CellGrid):
     return strength * jnp.sum(jnp.where(valid, theta(_pair_distance(d), c), 0.0))
 
 
+NEIGHBOUR_REACH = 4.0
+"""A solute's neighbour list holds the membrane vertices within NEIGHBOUR_REACH · c of it: a margin
+of 2c beyond Θ's support 2c, so that a list built at the start of a step holds over its substeps
+(thermal motion over 1 ns is 1–3 nm)."""
+
+NEIGHBOUR_ROOM = 2.0
+"""A list has room for NEIGHBOUR_ROOM × the vertices that a flat membrane through the solute puts
+within the reach (curvature, roughness, a fold); vertices past its end shorten the reach."""
+
+
+@partial(jax.tree_util.register_dataclass, data_fields=[], meta_fields=["count", "radius"])
+@dataclass(frozen=True)
+class NeighbourRule:
+    """Each solute's neighbour list: the membrane vertices within ``radius``, at most ``count``
+    of them (static under ``jit``)."""
+
+    count: int
+    radius: float
+
+
+def neighbour_rule(n_vertices: int, n_solutes: int, area_per_vertex: float, c: float) -> NeighbourRule | None:
+    """radius NEIGHBOUR_REACH · c, count ⌈NEIGHBOUR_ROOM π radius² / area_per_vertex⌉; ``None`` (no
+    lists) without solutes or when the count is more than half the mesh (a list saves little then)."""
+    radius = NEIGHBOUR_REACH * c
+    count = int(math.ceil(NEIGHBOUR_ROOM * math.pi * radius**2 / area_per_vertex))
+    if n_solutes == 0 or 2 * count > n_vertices:
+        return None
+    return NeighbourRule(count, float(radius))
+
+
+class NeighbourList(NamedTuple):
+    """Each solute's listed membrane vertices at the positions the lists were built at."""
+
+    vertex: jnp.ndarray  # (N_p, count) vertex indices
+    listed: jnp.ndarray  # (N_p, count) whether the slot holds a vertex
+    reach: jnp.ndarray  # (N_p,) distance from each solute to its nearest vertex not listed, at build (a lower bound)
+    membrane: jnp.ndarray  # (N_v, 3) the positions at build
+    solutes: jnp.ndarray  # (N_p, 3)
+
+
+def nearest_vertices(X_membrane, X_solutes, rule: NeighbourRule, L) -> NeighbourList:
+    """The neighbour lists at (X_membrane, X_solutes), by one pass over all pairs: the vertices within
+    ``rule.radius`` in index order (the s-th found by a binary search of their running count), and
+    as reach the smaller of the radius and the distance of the nearest vertex past the list's end."""
+    n_v = X_membrane.shape[0]
+    distance = _pair_distance(minimum_image(X_solutes[:, None, :] - X_membrane[None, :, :], L))
+    inside = distance < rule.radius
+    found = jnp.cumsum(inside, axis=1)  # (N_p, N_v): vertices within the radius up to and including j
+    slots = jnp.arange(1, rule.count + 1)
+    vertex = jax.vmap(lambda row: jnp.searchsorted(row, slots, side="left"))(found)  # the slot-th vertex found
+    reach = jnp.min(jnp.where(inside & (found > rule.count), distance, rule.radius), axis=1)
+    return NeighbourList(jnp.minimum(vertex, n_v - 1), vertex < n_v, reach, X_membrane, X_solutes)
+
+
+def neighbour_lists_hold(lists: NeighbourList, X_membrane, X_solutes, c, L):
+    """True when no pair left out of ``lists`` can be within Θ's support 2c: by the triangle
+    inequality on the periodic box, reach_ℓ − |ΔX_ℓ| − max_k |ΔX_k| ≥ 2c for every solute ℓ, the
+    displacements taken from the positions the lists were built at."""
+    moved = lambda X, X0: jnp.linalg.norm(minimum_image(X - X0, L), axis=-1)  # noqa: E731
+    return jnp.all(lists.reach - moved(X_solutes, lists.solutes) - jnp.max(moved(X_membrane, lists.membrane)) >= 2.0 * c)
+
+
+def wall_energy_listed(X_membrane, X_solutes, strength, c, L, lists: NeighbourList):
+    """The energy of :func:`wall_energy_all_pairs` over the listed pairs only: equal to it while
+    :func:`neighbour_lists_hold`, O(N_p · count)."""
+    d = minimum_image(X_solutes[:, None, :] - X_membrane[lists.vertex], L)
+    return strength * jnp.sum(jnp.where(lists.listed, theta(_pair_distance(d), c), 0.0))
+
+
 def barrier_climbs(X_membrane, center, c, L, directions: int = 64, seed: int = 0):
     """Per unit λΔq, the rise of Θ summed over the mesh as a solute moves radially from R − c to R
     along ``directions`` random directions, R the radius of the vertex nearest in direction.

@@ -14,6 +14,7 @@ summary.json and ``sibm check`` follow.
 
 from typing import Any, Callable, NamedTuple, Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -22,9 +23,12 @@ from sibm.membrane import Reference, area_energy, bending_energy, shear_energy, 
 from sibm.mesh import Mesh, total_area
 from sibm.solutes import (
     CellGrid,
+    NeighbourRule,
+    neighbour_lists_hold,
     spring_energy,
     wall_energy_all_pairs,
     wall_energy_cells,
+    wall_energy_listed,
     wall_strength_for_barrier,
     well_energy,
     well_strength_for_barrier,
@@ -40,6 +44,7 @@ class Context(NamedTuple):
     reference: Optional[Reference]  # the initial configuration as the stress-free one
     center: np.ndarray  # (3,) the box centre
     cells: Optional[CellGrid]  # the cell list of Θ, when the box has room for one and it is cheaper than all pairs
+    listing: Optional[NeighbourRule] = None  # the size of Θ's neighbour lists, when they pay (sibm.solutes.neighbour_rule)
 
 
 class TermSpec(NamedTuple):
@@ -86,9 +91,20 @@ def scale_entropy(points, p, t):
 
 
 def membrane_wall(points, p, t):
-    if p["cells"] is None:
-        return wall_energy_all_pairs(points.membrane, points.solutes, p["strength"], p["c"], p["L"])
-    return wall_energy_cells(points.membrane, points.solutes, p["strength"], p["c"], p["cells"])
+    """Θ of (3.9) over all pairs or the cell list; with neighbour lists in ``p`` (a system's
+    :meth:`~sibm.energy.ImmersedSystem.with_neighbour_lists`) over the listed pairs while the lists
+    hold, else as without them: the same energy either way."""
+    def unlisted():
+        if p["cells"] is None:
+            return wall_energy_all_pairs(points.membrane, points.solutes, p["strength"], p["c"], p["L"])
+        return wall_energy_cells(points.membrane, points.solutes, p["strength"], p["c"], p["cells"])
+
+    lists = p.get("neighbours")
+    if lists is None:
+        return unlisted()
+    holds = neighbour_lists_hold(lists, points.membrane, points.solutes, p["c"], p["L"])
+    return jax.lax.cond(holds, lambda: wall_energy_listed(points.membrane, points.solutes, p["strength"], p["c"],
+                                                           p["L"], lists), unlisted)
 
 
 def well(points, p, t):
@@ -112,7 +128,7 @@ def _wall_params(ctx: Context):
     if cfg.confinement.kind != "membrane":
         return None
     strength = wall_strength_for_barrier(ctx.membrane, ctx.center, cfg.solutes.barrier_kT * cfg.kT, cfg.c, cfg.grid.L)
-    return {"strength": strength, "c": cfg.c, "L": cfg.grid.L, "cells": ctx.cells}
+    return {"strength": strength, "c": cfg.c, "L": cfg.grid.L, "cells": ctx.cells, "listing": ctx.listing}
 
 
 def _well_params(ctx: Context):
