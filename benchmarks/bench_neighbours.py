@@ -1,10 +1,10 @@
-"""The multirate step with and without the solutes' neighbour lists (docs/solutes.md), on the stiff
-vesicle of ``bench_implicit.py``: both variants in one process, their steps interleaved, so that a
+"""The multirate step (or the Monte Carlo move) with and without the solutes' neighbour lists
+(docs/solutes.md), on the stiff vesicle of ``bench_implicit.py``: both variants in one process, their steps interleaved, so that a
 busy machine slows both alike. With ``--replicas`` the step is vmapped directly (``simulate_batch``
 itself drops the lists).
 
 Run: ``python benchmarks/bench_neighbours.py`` (``--subdivisions 4`` for 2562 vertices, ``--slip
-normal``, ``--replicas 2`` for a vmapped batch).
+normal``, ``--replicas 2`` for a vmapped batch, ``--scheme mc`` for the Monte Carlo move).
 """
 
 import argparse
@@ -27,11 +27,12 @@ def main():
     parser.add_argument("--N", type=int, default=64)
     parser.add_argument("--slip", choices=("isotropic", "normal"), default="isotropic")
     parser.add_argument("--steps", type=int, default=6, help="timed steps per variant (default 6)")
+    parser.add_argument("--scheme", choices=("multirate", "mc"), default="multirate")
     parser.add_argument("--replicas", type=int, default=1, help="replicas in one vmapped step (default 1: no vmap)")
     args = parser.parse_args()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs, "
           f"{platform.processor() or platform.machine()}")
-    sim = build(vesicle("multirate", 1.0, args.subdivisions, args.N, args.slip))
+    sim = build(vesicle(args.scheme, 1.0, args.subdivisions, args.N, args.slip))
     variants = {"with lists": sim.stepper, "without": replace(sim.stepper, system=sim.system.without_neighbour_lists())}
     state, keys = sim.initial_state(), jax.random.split(sim.key, args.replicas)
 
@@ -53,7 +54,7 @@ def main():
             jax.block_until_ready(run(states, keys, n).X)
             times[name].append(time.perf_counter() - start)
     print(f"{sim.system.n_membrane} vertices, {sim.system.n_solutes} solutes, N = {args.N}, {args.slip} slip, "
-          f"{sim.stepper.slip_substeps} slip substeps, {args.replicas} replica(s); list size "
+          f"{getattr(sim.stepper, 'slip_substeps', '–')} slip substeps, {args.replicas} replica(s); list size "
           f"{sim.system.term('interaction').params['listing']}")
     for name, t in times.items():
         print(f"  {name}: median {1e3 * np.median(t):.0f} ms per step ({', '.join(f'{1e3 * x:.0f}' for x in t)})")

@@ -425,3 +425,26 @@ equilibration = 800.0
     assert capsys.readouterr().out.splitlines()[1].split()[1:7] == ["done", "step", "8000", "of", "8000", "(100.0"]
     assert main(["status", str(out), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["runs"][0]["monte_carlo"] is True
+
+
+def test_neighbour_lists_leave_the_monte_carlo_moves_unchanged():
+    """Twenty moves (HMC and dilation) with Θ over neighbour lists (the default) and over all pairs,
+    from solutes at the wall: the same accepted moves and positions to rounding."""
+    from dataclasses import replace
+
+    from test_multirate import vesicle_with_solutes_at_the_wall
+
+    _, sim, X = vesicle_with_solutes_at_the_wall("mc")
+    unlisted = replace(sim.stepper, system=sim.system.without_neighbour_lists())
+    results = []
+    for stepper in (sim.stepper, unlisted):
+        move = jax.jit(stepper.move)
+        state, accepted = stepper.init(X), []
+        for n in range(20):
+            state, acceptance = move(state, jax.random.fold_in(sim.key, n))
+            accepted.append(tuple(bool(a) for a in acceptance))
+        results.append((np.asarray(state.X), accepted))
+    (X_listed, acc_listed), (X_all, acc_all) = results
+    assert acc_listed == acc_all and any(a for a, _ in acc_listed)
+    moved = np.abs(X_listed - np.asarray(X)).max()
+    np.testing.assert_allclose(X_listed, X_all, rtol=0, atol=1e-9 * moved)

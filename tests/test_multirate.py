@@ -159,25 +159,33 @@ def test_fastest_slip_rate_is_the_largest_eigenvalue_of_the_slip_mobility_times_
     np.testing.assert_allclose(fastest_slip_rate(sim.system, X), exact, rtol=1e-8)  # dense
 
 
-def test_neighbour_lists_leave_the_multirate_step_unchanged():
-    """Two steps with the substeps' Θ over neighbour lists (the default) against all pairs, solutes
-    placed one c inside random vertices: the same positions to rounding, and the lists held."""
-    config = parse_config({"grid": {"N": 32, "L": 200.0}, "time": {"scheme": "multirate", "steps": 2},
+def vesicle_with_solutes_at_the_wall(scheme: str):
+    """A 642-vertex vesicle (R = 60 nm, N = 32, L = 200 nm) with 20 solutes placed one c inside
+    random vertices, where Θ acts: (config, simulation, positions)."""
+    config = parse_config({"grid": {"N": 32, "L": 200.0}, "time": {"scheme": scheme, "steps": 2},
                            "membrane": {"enabled": True, "subdivisions": 3, "radius": 60.0, "gamma": 5e6},
                            "solutes": {"count": 20}, "confinement": {"kind": "membrane"}})
     sim = build(config)
-    system, n_v = sim.system, sim.system.n_membrane
-    assert system.term("interaction").params["listing"] is not None
+    n_v = sim.system.n_membrane
     X = np.array(sim.X0)
-    center, vertices = X[:n_v].mean(axis=0), X[np.random.default_rng(4).integers(0, n_v, system.n_solutes)]
+    center, vertices = X[:n_v].mean(axis=0), X[np.random.default_rng(4).integers(0, n_v, sim.system.n_solutes)]
     X[n_v:] = vertices - config.c * (vertices - center) / np.linalg.norm(vertices - center, axis=1, keepdims=True)
-    state = sim.stepper.init(jnp.asarray(X))
-    assert float(system.term("interaction")(system.split(state.X))) > 0
+    assert sim.system.term("interaction").params["listing"] is not None
+    assert float(sim.system.term("interaction")(sim.system.split(jnp.asarray(X)))) > 0
+    return config, sim, jnp.asarray(X)
+
+
+def test_neighbour_lists_leave_the_multirate_step_unchanged():
+    """Two steps with the substeps' Θ over neighbour lists (the default) against all pairs: the
+    same positions to rounding, and the lists held."""
+    config, sim, X = vesicle_with_solutes_at_the_wall("multirate")
+    system = sim.system
+    state = sim.stepper.init(X)
     unlisted = system.without_neighbour_lists()
     assert "neighbours" not in unlisted.with_neighbour_lists(state.X).term("interaction").params
     runs = [jax.jit(lambda s, st=st: advance(st, s, sim.key, 2))(state)
             for st in (sim.stepper, replace(sim.stepper, system=unlisted))]
-    moved = np.abs(np.asarray(runs[0].X) - X).max()
+    moved = np.abs(np.asarray(runs[0].X) - np.asarray(X)).max()
     assert moved > 0.1
     np.testing.assert_allclose(runs[0].X, runs[1].X, rtol=0, atol=1e-9 * moved)
     lists = system.with_neighbour_lists(state.X).term("interaction").params["neighbours"]

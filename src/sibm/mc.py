@@ -350,13 +350,15 @@ class MonteCarloStepper:
 
         return allowed
 
-    def kernel(self, t, allowed: Callable = None) -> Callable:
-        """The HMC move ``(X, key) -> (X_new, accepted)`` for Ẽ at time t, restricted to ``allowed``."""
+    def kernel(self, t, allowed: Callable = None, system: ImmersedSystem = None) -> Callable:
+        """The HMC move ``(X, key) -> (X_new, accepted)`` for Ẽ at time t, restricted to ``allowed``;
+        Ẽ of ``system`` (the same energy, e.g. with neighbour lists), ``self.system`` by default."""
+        system = self.system if system is None else system
         step_scale = None
         if self.solute_step_size != self.step_size:
             step_scale = np.concatenate([np.ones(self.system.n_membrane),
                                          np.full(self.system.n_solutes, self.solute_step_size / self.step_size)])
-        return hmc_kernel(lambda X: self.system.energy(X, t), self.fluid.kT, self.step_size,
+        return hmc_kernel(lambda X: system.energy(X, t), self.fluid.kT, self.step_size,
                           self.leapfrog_steps, self.jitter, step_scale, allowed)
 
     def force_density(self, X, t):
@@ -366,10 +368,11 @@ class MonteCarloStepper:
     def move(self, state: State, key):
         """(next state, :class:`Acceptance`) of one step: the HMC move, then the dilation move."""
         t, allowed = state.step * self.dt, self.allowed(state)
-        X, accepted = self.kernel(t, allowed)(state.X, key)
+        system = self.system.with_neighbour_lists(state.X)  # Θ's lists for the move's L + 1 gradients (docs/solutes.md)
+        X, accepted = self.kernel(t, allowed, system)(state.X, key)
         dilated = jnp.asarray(False)
         if self.dilation_step > 0:
-            X, dilated = dilation_kernel(lambda X: self.system.energy(X, t), self.fluid.kT, self.dilation_step,
+            X, dilated = dilation_kernel(lambda X: system.energy(X, t), self.fluid.kT, self.dilation_step,
                                          allowed)(X, jax.random.fold_in(key, 1))
         return State(state.u_hat, X, state.step + 1), Acceptance(accepted, dilated)
 
