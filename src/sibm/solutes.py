@@ -146,7 +146,7 @@ def wall_energy_cells(X_membrane, X_solutes, strength, c, cells: CellGrid):
 NEIGHBOUR_REACH = 4.0
 """A solute's neighbour list holds the membrane vertices within NEIGHBOUR_REACH · c of it: a margin
 of 2c beyond Θ's support 2c, so that a list built at the start of a step holds over its substeps
-(thermal slip over 1 ns, √(2k_BTΔt/γ), is 1–2 nm at γ = 1e6–5e6)."""
+(thermal slip over 1 ns, √(2k_BTΔt/γ), is 1.0–2.3 nm at γ = 5e6–1e6)."""
 
 NEIGHBOUR_ROOM = 2.0
 """A list has room for NEIGHBOUR_ROOM × the vertices that a flat membrane through the solute puts
