@@ -278,12 +278,18 @@ def test_compare_agrees_with_itself_and_sees_a_changed_temperature(tmp_path, cap
     assert main(["run", str(TINY), "--out", str(a), "--quiet"]) == 0
     assert main(["run", str(TINY), "--out", str(b), "--quiet", "--set", "fluid.T=622.32", "--set", "seed=2"]) == 0
     capsys.readouterr()
-    assert main(["compare", str(a), str(a), "--json"]) == 0
+    # 21 records are about 30 effective samples: too short to judge by default (exit 5) ...
+    assert main(["compare", str(a), str(a), "--json"]) == 5
+    short = json.loads(capsys.readouterr().out)
+    assert not short["agree"] and short["too_short"] == list(short["series"])
+    assert all(row["verdict"] == "too short" and row["effective_samples"] < 100 for row in short["series"].values())
+    # ... and judged with a lower bar
+    assert main(["compare", str(a), str(a), "--json", "--min-samples", "10"]) == 0
     same = json.loads(capsys.readouterr().out)
-    assert same["agree"] and "temperature" in same["series"]
+    assert same["agree"] and "temperature" in same["series"] and not same["too_short"]
     assert all(row["z"] == 0 and row["ks_statistic"] == 0 for row in same["series"].values())
     # twice the temperature: the measured fluid temperature differs by ~311 K against SEs of ~10 K
-    assert main(["compare", str(b), str(a), "--series", "temperature", "--json"]) == 4
+    assert main(["compare", str(b), str(a), "--series", "temperature", "--json", "--min-samples", "10"]) == 4
     row = json.loads(capsys.readouterr().out)["series"]["temperature"]
     assert row["z"] > 10 and not row["agree"]
     assert abs(row["run"]["mean"] / row["reference"]["mean"] - 2) < 0.2
@@ -291,6 +297,7 @@ def test_compare_agrees_with_itself_and_sees_a_changed_temperature(tmp_path, cap
     assert "not recorded by both runs" in capsys.readouterr().err
     assert main(["compare", str(a), str(tmp_path)]) == 2
     assert main(["compare", str(a), str(b), "--after", "1e9"]) == 2
+    assert main(["compare", str(a), str(b), "--min-samples", "0"]) == 2
 
 
 def test_snapshot_picks_add_the_cut_and_halfway_after_it():

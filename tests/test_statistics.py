@@ -74,6 +74,21 @@ def test_compare_z_is_the_difference_in_combined_standard_errors():
     assert abs(np.mean(shifted) - 10.0) < 4 / np.sqrt(40)
 
 
+def test_effective_samples_is_the_smaller_n_over_tau_and_flags_a_series_of_few_tau():
+    """AR(1) with φ = 0.9 has τ_int = 19: 4000 samples are 210 effective ones, 400 are 21. A series
+    of 4 correlation times (φ = 0.999, τ_int = 1999, n = 8000) has its SE underestimated: the
+    estimate's n/τ_int comes out far above the true 4, but still below MIN_EFFECTIVE_SAMPLES."""
+    from sibm.statistics import MIN_EFFECTIVE_SAMPLES, compare
+
+    long, short = _ar1(0.9, 4000, 300), _ar1(0.9, 400, 301)
+    c = compare(long, short)
+    assert c.effective_samples == min(c.a.n / c.a.tau_int, c.b.n / c.b.tau_int) == c.b.n / c.b.tau_int
+    assert 150 < c.a.n / c.a.tau_int < 300 and 10 < c.effective_samples < 40
+    slow = [compare(_ar1(0.999, 8000, 400 + k), long) for k in range(10)]
+    assert all(s.effective_samples < MIN_EFFECTIVE_SAMPLES for s in slow)
+    assert np.mean([s.effective_samples for s in slow]) > 4 * 2  # the estimate sees fewer correlations than there are
+
+
 def test_exponential_relaxation_recovers_tau_within_its_standard_error():
     """Noiseless: τ, y_∞ and y₀ exact. With AR(1) noise (τ_int = (1 + φ)/(1 − φ) = 19 samples) on a
     relaxation of τ = 150 over 2000 time units, 100 series give (τ̂ − τ)/SE and (ŷ_∞ − y_∞)/SE of mean 0

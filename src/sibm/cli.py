@@ -2,7 +2,8 @@
 
 Exit codes (docs/output.md): 0 done; 1 the run stopped because it diverged (the guard kept the
 last good state); 2 bad input (config, file, folder, or a folder in use), nothing written; 3
-``sibm check``: the time step is unstable; 4 ``sibm compare``: the two runs disagree; 70 internal error (a bug: one line on stderr, the
+``sibm check``: the time step is unstable; 4 ``sibm compare``: the two runs disagree; 5 ``sibm compare``: nothing
+disagrees, but some series are too short against their correlation time to tell; 70 internal error (a bug: one line on stderr, the
 traceback in sibm-error.log); 130 interrupted by SIGINT (a checkpoint was written; ``sibm resume``
 continues); 141 the reader of its output went away (``sibm status DIR | head``).
 """
@@ -18,6 +19,7 @@ from typing import Optional
 from sibm.config import ConfigError, load_config
 
 EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_UNSTABLE, EXIT_DISAGREE, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 70, 130
+EXIT_INCONCLUSIVE = 5  # compare: nothing differs, but some series are too short against their correlation time
 EXIT_PIPE_CLOSED = 141  # 128 + SIGPIPE, as a shell reports a command whose output pipe closed
 EXIT_CODES = {"done": EXIT_OK, "diverged": EXIT_DIVERGED, "interrupted": EXIT_INTERRUPTED}
 
@@ -542,8 +544,9 @@ def _compare(args):
 
     from sibm.statistics import compare
 
-    if args.max_z <= 0 or not 0 <= args.min_p < 1:
-        raise ConfigError(f"--max-z {args.max_z} --min-p {args.min_p}: need max-z > 0 and 0 ≤ min-p < 1")
+    if args.max_z <= 0 or not 0 <= args.min_p < 1 or not args.min_samples > 0:
+        raise ConfigError(f"--max-z {args.max_z} --min-p {args.min_p} --min-samples {args.min_samples}: "
+                          "need max-z > 0, 0 ≤ min-p < 1 and min-samples > 0")
     (run, run_after), (ref, ref_after) = (_equilibrated_run(Path(args.run), args.after),
                                           _equilibrated_run(Path(args.reference), args.reference_after))
     common = [name for name in run if name in ref]
@@ -558,34 +561,46 @@ def _compare(args):
             skipped[name] = f"{a.size} and {b.size} records after equilibration" if min(a.size, b.size) < 2 else "non-finite values"
             continue
         c = compare(a, b)
+        within = bool(abs(c.z) <= args.max_z and c.ks.p_value >= args.min_p)
+        verdict = "too short" if c.effective_samples < args.min_samples else "agrees" if within else "differs"
         rows[name] = {"run": {"mean": c.a.mean, "stderr": c.a.stderr, "n": c.a.n, "tau_int": c.a.tau_int},
                       "reference": {"mean": c.b.mean, "stderr": c.b.stderr, "n": c.b.n, "tau_int": c.b.tau_int},
                       "z": c.z if np.isfinite(c.z) else None, "ks_statistic": c.ks.statistic, "ks_p_value": c.ks.p_value,
-                      "agree": bool(abs(c.z) <= args.max_z and c.ks.p_value >= args.min_p)}
+                      "effective_samples": c.effective_samples, "verdict": verdict, "agree": verdict == "agrees"}
     if args.series and skipped:
         raise ConfigError("; ".join(f"--series {name}: cannot be compared ({why})" for name, why in skipped.items()))
     if not rows:
         raise ConfigError(f"nothing to compare after the equilibration ({run_after:g} and {ref_after:g}): "
                           "set --after / --reference-after")
     agree = all(row["agree"] for row in rows.values())
+    differs = [name for name, row in rows.items() if row["verdict"] == "differs"]
+    short = [name for name, row in rows.items() if row["verdict"] == "too short"]
     c_z = lambda row: np.inf if row["z"] is None else row["z"]  # noqa: E731  (both SEs zero, the means differ)
     if args.json:
         print(json.dumps({"run": args.run, "reference": args.reference, "after": run_after, "reference_after": ref_after,
-                          "max_z": args.max_z, "min_p": args.min_p, "series": rows, "not_compared": skipped,
-                          "agree": agree}))
+                          "max_z": args.max_z, "min_p": args.min_p, "min_samples": args.min_samples, "series": rows,
+                          "not_compared": skipped, "too_short": short, "agree": agree}))
     else:
         print(f"{args.run} (time ≥ {run_after:g}) against {args.reference} (time ≥ {ref_after:g}); means ± SE "
-              f"(autocorrelation-corrected), z = difference / combined SE, Kolmogorov–Smirnov D and p on effective sizes")
-        print(f"{'series':<22} {'run':>26} {'reference':>26} {'z':>7} {'D':>6} {'p':>8}")
+              f"(autocorrelation-corrected), z = difference / combined SE, Kolmogorov–Smirnov D and p on effective sizes, "
+              f"n/τ the smaller effective size")
+        print(f"{'series':<22} {'run':>26} {'reference':>26} {'z':>7} {'D':>6} {'p':>8} {'n/τ':>7}")
+        mark = {"agrees": "", "differs": "DIFFERS", "too short": "TOO SHORT"}
         for name, row in rows.items():
             r, f = row["run"], row["reference"]
             print(f"{name:<22} {r['mean']:>14.6g} ± {r['stderr']:<9.3g} {f['mean']:>14.6g} ± {f['stderr']:<9.3g} "
-                  f"{c_z(row):>7.2f} {row['ks_statistic']:>6.3f} {row['ks_p_value']:>8.2g}  {'' if row['agree'] else 'DIFFERS'}")
+                  f"{c_z(row):>7.2f} {row['ks_statistic']:>6.3f} {row['ks_p_value']:>8.2g} {row['effective_samples']:>7.1f}  "
+                  f"{mark[row['verdict']]}")
         for name, why in skipped.items():
             print(f"{name:<22} not compared: {why}")
+        if short:
+            print(f"TOO SHORT: {', '.join(short)} hold fewer than {args.min_samples:g} effective samples (n/τ_int) in one "
+                  "of the runs, so their SEs run low and z means little; run longer, or take the SE from the relaxation "
+                  "time (sibm.statistics.relaxation_stderr, docs/mc.md)")
         print(f"agree: every |z| ≤ {args.max_z:g} and p ≥ {args.min_p:g}" if agree
-              else f"DISAGREE: some |z| > {args.max_z:g} or p < {args.min_p:g} (marked DIFFERS)")
-    return EXIT_OK if agree else EXIT_DISAGREE
+              else f"DISAGREE: some |z| > {args.max_z:g} or p < {args.min_p:g} (marked DIFFERS)" if differs
+              else "INCONCLUSIVE: nothing differs, but some series are too short to tell (marked TOO SHORT)")
+    return EXIT_OK if agree else EXIT_DISAGREE if differs else EXIT_INCONCLUSIVE
 
 
 def _parameters(args):
@@ -614,9 +629,10 @@ def _bench(args):
 
 def parser():
     from sibm import units
+    from sibm.statistics import MIN_EFFECTIVE_SAMPLES
 
     p = argparse.ArgumentParser(prog="sibm", description="Stochastic immersed boundary method (Wu, Fai, Atzberger & Peskin 2015).",
-                                epilog="exit codes: 0 done, 1 diverged, 2 bad input, 3 unstable (check), 4 disagree (compare), 70 internal error, 130 interrupted, 141 output pipe closed")
+                                epilog="exit codes: 0 done, 1 diverged, 2 bad input, 3 unstable (check), 4 disagree (compare), 5 inconclusive (compare), 70 internal error, 130 interrupted, 141 output pipe closed")
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(q, config=True):
@@ -688,6 +704,9 @@ def parser():
     q.add_argument("--reference-after", type=float, help="the same for the reference")
     q.add_argument("--max-z", type=float, default=3.0, help="largest |difference| in combined SEs that agrees (default 3)")
     q.add_argument("--min-p", type=float, default=0.01, help="smallest Kolmogorov–Smirnov p-value that agrees (default 0.01)")
+    q.add_argument("--min-samples", type=float, default=MIN_EFFECTIVE_SAMPLES,
+                   help=f"fewest effective samples n/τ_int a series needs in both runs to be judged (default {MIN_EFFECTIVE_SAMPLES:g}; "
+                        "fewer: TOO SHORT)")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.set_defaults(func=_compare)
     q = sub.add_parser("parameters", help="print docs/parameters.md: every config key, its meaning and default")

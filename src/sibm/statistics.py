@@ -89,11 +89,26 @@ def two_sample_ks(a, b) -> TwoSampleTest:
     return TwoSampleTest(D, float(kstwobign.sf(np.sqrt(n_e) * D)), sizes)
 
 
+MIN_EFFECTIVE_SAMPLES = 100.0
+"""The fewest effective samples n/τ_int a series needs before its autocorrelation SE (and so z) is
+trusted (`sibm compare`). The estimate of τ_int with Sokal's window M = 5τ has a relative variance
+of about 2(2M + 1)/n ≈ 20τ/n (Sokal 1997), ±45 % at n = 100τ, ±22 % on the SE; and a series of
+few relaxation times cannot show its slow correlations at all, so its SE comes out low: the
+642-vertex vesicle's R_V at n/τ_int = 8 had an SE of 0.49 nm where the relaxation time (τ_V ≈ 2e4
+ns) gives 2.7 nm (docs/stability.md)."""
+
+
 class Comparison(NamedTuple):
     a: SeriesEstimate
     b: SeriesEstimate
     z: float  # (mean_a − mean_b) / √(SE_a² + SE_b²)
     ks: TwoSampleTest
+
+    @property
+    def effective_samples(self) -> float:
+        """The smaller n/τ_int of the two series: z and the KS p-value mean little below
+        :data:`MIN_EFFECTIVE_SAMPLES`."""
+        return min(e.n / e.tau_int for e in (self.a, self.b))
 
 
 def compare(a, b) -> Comparison:
