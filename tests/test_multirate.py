@@ -159,6 +159,32 @@ def test_fastest_slip_rate_is_the_largest_eigenvalue_of_the_slip_mobility_times_
     np.testing.assert_allclose(fastest_slip_rate(sim.system, X), exact, rtol=1e-8)  # dense
 
 
+@pytest.mark.parametrize("radius, subgrid", [(6.0, True), (40.0, False)])
+def test_normal_slip_on_a_mesh_finer_than_the_kernel_takes_the_isotropic_substep_rule(radius, subgrid):
+    """A 42-vertex membrane (mean edge 0.66 R) with c = 12.5 nm: at R = 6 nm its edge is below c and
+    the automatic n of normal slip is the isotropic one; at R = 40 nm it is the normal rule's, from
+    the normal slip's own rate (docs/multirate.md)."""
+    from sibm.integrator import multirate_slip_substeps, subgrid_mesh
+
+    def system(slip):
+        return build(parse_config({"grid": {"N": 16, "L": 200.0}, "time": {"scheme": "multirate", "steps": 10},
+                                   "membrane": {"enabled": True, "subdivisions": 1, "radius": radius, "kappa_s": 2.6e8,
+                                                "kappa_b": 5e7, "slip": slip, "gamma": 5e6},
+                                   "multirate": {"slip_substeps": 2}}))
+
+    normal, isotropic = system("normal"), system("isotropic")
+    c, X = normal.fluid.kernel_width, normal.X0
+    assert subgrid_mesh(normal.system, X, c) is subgrid
+    n_normal = multirate_slip_substeps(normal.system, X, 1.0, c)
+    n_isotropic = multirate_slip_substeps(isotropic.system, X, 1.0, c)
+    if subgrid:
+        assert n_normal == n_isotropic
+    else:
+        mu = fastest_slip_rate(normal.system, X)
+        assert n_normal % 2 == 0 and mu / n_normal <= SLIP_RATE_STEP["normal"] < mu / max(n_normal - 2, 1e-300)
+        assert n_normal < n_isotropic
+
+
 def vesicle_with_solutes_at_the_wall(scheme: str):
     """A 642-vertex vesicle (R = 60 nm, N = 32, L = 200 nm) with 20 solutes placed one c inside
     random vertices, where Θ acts: (config, simulation, positions)."""

@@ -300,7 +300,7 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
     explicit substeps' limit) or a fluid margin passes ``IMPLICIT_SADDLE_LIMIT``."""
     import numpy as np
 
-    from sibm.integrator import make_stepper
+    from sibm.integrator import make_stepper, subgrid_mesh
     from sibm.run import BlockRunner, DivergenceError
     from sibm.stability import estimate_stability, fastest_slip_rate, implicit_margins
 
@@ -311,6 +311,11 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
              if st.fluid_solve else "the explicit fluid")
     print(f"multirate: {fluid} over dt = {st.dt:g} ns and {st.slip_substeps} slip substeps of {delta:g} ns; "
           f"the explicit step would need: {_rate_limit(explicit)}")
+    if st.system.slip == "normal" and subgrid_mesh(st.system, sim.X0, st.fluid.kernel_width):
+        chosen = ("set by multirate.slip_substeps" if cfg.multirate.slip_substeps is not None
+                  else "the automatic number follows the isotropic rule")
+        print(f"multirate: normal slip on a mesh finer than the kernel (mean edge < c = {st.fluid.kernel_width:g} nm): "
+              f"the in-plane modes move through the tilted normals, and few substeps heat them (docs/multirate.md); {chosen}")
 
     def rate(where, X):
         a = delta * fastest_slip_rate(st.system, X)

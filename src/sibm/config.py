@@ -151,8 +151,9 @@ class ImplicitConfig(_Section):
 class MultirateConfig(_Section):
     slip_substeps: Optional[Int64] = Field(None, ge=2, le=100000, description="slip substeps per step, even; default: "
                                            "the fewest that keep δt μ ≤ 1 (isotropic slip) or ≤ 0.5 (normal slip) for the "
-                                           "slip's fastest rate μ at the initial positions (docs/multirate.md); `sibm check` prints the number and δt μ after "
-                                           "a thermal probe")
+                                           "slip's fastest rate μ at the initial positions; normal slip on a mesh whose mean edge is "
+                                           "below the kernel width c takes the isotropic rule (docs/multirate.md); `sibm check` prints "
+                                           "the number and δt μ after a thermal probe")
     fluid_solve: Optional[bool] = Field(None, description="the fluid part of the step with the midpoint force of the "
                                         "linearized energy, solved by GMRES to implicit.tolerance in at most "
                                         "implicit.max_iterations iterations (docs/multirate.md); default: true for "

@@ -30,6 +30,7 @@ from sibm.energy import ImmersedSystem
 from sibm.fluid import FluidCoefficients, draw_noise, fluid_coefficients, fluid_step, force_response
 from sibm.grid import Grid, to_physical, to_spectral
 from sibm.krylov import gmres
+from sibm.mesh import edge_lengths
 
 
 class SolverStats(NamedTuple):
@@ -176,8 +177,7 @@ def automatic_slip_substeps(system: ImmersedSystem, X, kT: float, dt: float, ker
     n_v = system.n_membrane
     groups = []
     if n_v:
-        edges = system.mesh.edges
-        groups.append((mobility[:n_v].max(), np.linalg.norm(X[edges[:, 1]] - X[edges[:, 0]], axis=1).mean()))
+        groups.append((mobility[:n_v].max(), float(edge_lengths(X, system.mesh).mean())))
     if system.n_solutes:
         groups.append((mobility[n_v:].max(), kernel_width))
     needed = [2.0 * kT * dt * m / (SLIP_NOISE_FRACTION * length) ** 2 for m, length in groups]
@@ -337,15 +337,30 @@ rate grows as thermal roughness tilts the normals into the stiff in-plane modes 
 162-vertex vesicle within 30 steps: ×1.03 isotropic, ×1.6 normal; docs/multirate.md)."""
 
 
-def multirate_slip_substeps(system: ImmersedSystem, X, dt: float) -> int:
-    """The smallest even n with (Δt/n) μ ≤ ``SLIP_RATE_STEP[system.slip]``, μ from
-    :func:`sibm.stability.fastest_slip_rate` at X (at least 2)."""
+def subgrid_mesh(system: ImmersedSystem, X, kernel_width: float) -> bool:
+    """Whether the membrane's mean edge at X is shorter than the kernel width c: there the fluid
+    barely moves the mesh-scale in-plane modes (the kernel averages over them), so with normal
+    slip they move through the tilted normals, where the slip substeps bias them
+    (:func:`multirate_slip_substeps`)."""
+    if not system.n_membrane:
+        return False
+    return bool(edge_lengths(jnp.asarray(X), system.mesh).mean() < kernel_width)
+
+
+def multirate_slip_substeps(system: ImmersedSystem, X, dt: float, kernel_width: float) -> int:
+    """The smallest even n with (Δt/n) μ ≤ ``SLIP_RATE_STEP[slip]``, μ from
+    :func:`sibm.stability.fastest_slip_rate` at X (at least 2). Normal slip on a mesh finer than
+    the kernel (:func:`subgrid_mesh`) takes the isotropic rule, μ of isotropic slip of the same γ:
+    on the 2562-vertex stiff vesicle (edge 0.9c) the normal rule's 18 substeps left the shear
+    energy 5.2 % above Monte Carlo, 36 substeps 2.1 %, 72 1.2 % (docs/multirate.md); on the
+    642- and 162-vertex vesicles (edge 1.8–1.9c) the normal rule is exact within 0.3 %."""
     from sibm.stability import fastest_slip_rate
 
-    rate = fastest_slip_rate(system, X)
+    slip = "isotropic" if system.slip == "normal" and subgrid_mesh(system, X, kernel_width) else system.slip
+    rate = fastest_slip_rate(replace(system, slip=slip), X)
     if not np.isfinite(rate):
         raise ValueError(f"the fastest slip rate at the initial positions is {rate}: the forces there are not finite")
-    needed = dt * rate / SLIP_RATE_STEP[system.slip]
+    needed = dt * rate / SLIP_RATE_STEP[slip]
     return max(2, 2 * int(np.ceil(needed / 2)))
 
 
@@ -384,7 +399,7 @@ class MultirateStepper(FluidSolveStepper):
         if slip_substeps is None:
             if X is None:
                 raise ValueError("MultirateStepper.create: give slip_substeps, or X for the automatic number")
-            slip_substeps = multirate_slip_substeps(system, X, dt)
+            slip_substeps = multirate_slip_substeps(system, X, dt, fluid.kernel_width)
         if int(slip_substeps) != slip_substeps or slip_substeps < 2 or slip_substeps % 2:
             raise ValueError(f"slip_substeps = {slip_substeps!r}: must be an even integer ≥ 2")
         cls.check_solver(tolerance, max_iterations)
