@@ -352,8 +352,8 @@ def multirate_slip_substeps(system: ImmersedSystem, X, dt: float, kernel_width: 
     :func:`sibm.stability.fastest_slip_rate` at X (at least 2). Normal slip on a mesh finer than
     the kernel (:func:`subgrid_mesh`) takes the isotropic rule, μ of isotropic slip of the same γ:
     on the 2562-vertex stiff vesicle (edge 0.9c) the normal rule's 18 substeps left the shear
-    energy 5.2 % above Monte Carlo, 36 substeps 2.1 %, 72 1.2 % (docs/multirate.md); on the
-    642- and 162-vertex vesicles (edge 1.8–1.9c) the normal rule is exact within 0.3 %."""
+    energy 5.1 % above Monte Carlo, 36 substeps 1.9 %, 72 1.1 %, 144 0.1 % (docs/multirate.md); on
+    the 642- and 162-vertex vesicles (edge 1.8–1.9c) the normal rule is exact within 0.3 %."""
     from sibm.stability import fastest_slip_rate
 
     slip = "isotropic" if system.slip == "normal" and subgrid_mesh(system, X, kernel_width) else system.slip
