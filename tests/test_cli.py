@@ -278,10 +278,10 @@ def test_compare_agrees_with_itself_and_sees_a_changed_temperature(tmp_path, cap
     assert main(["run", str(TINY), "--out", str(a), "--quiet"]) == 0
     assert main(["run", str(TINY), "--out", str(b), "--quiet", "--set", "fluid.T=622.32", "--set", "seed=2"]) == 0
     capsys.readouterr()
-    # 21 records are about 30 effective samples: too short to judge by default (exit 5) ...
+    # 21 records are at most 21 effective samples: too short to judge by default (exit 5) ...
     assert main(["compare", str(a), str(a), "--json"]) == 5
     short = json.loads(capsys.readouterr().out)
-    assert not short["agree"] and short["too_short"] == list(short["series"])
+    assert not short["agree"] and short["verdict"] == "inconclusive" and short["too_short"] == list(short["series"])
     assert all(row["verdict"] == "too short" and row["effective_samples"] < 100 for row in short["series"].values())
     # ... and judged with a lower bar
     assert main(["compare", str(a), str(a), "--json", "--min-samples", "10"]) == 0
@@ -290,7 +290,9 @@ def test_compare_agrees_with_itself_and_sees_a_changed_temperature(tmp_path, cap
     assert all(row["z"] == 0 and row["ks_statistic"] == 0 for row in same["series"].values())
     # twice the temperature: the measured fluid temperature differs by ~311 K against SEs of ~10 K
     assert main(["compare", str(b), str(a), "--series", "temperature", "--json", "--min-samples", "10"]) == 4
-    row = json.loads(capsys.readouterr().out)["series"]["temperature"]
+    hot = json.loads(capsys.readouterr().out)
+    assert hot["verdict"] == "disagree" and hot["differs"] == ["temperature"]
+    row = hot["series"]["temperature"]
     assert row["z"] > 10 and not row["agree"]
     assert abs(row["run"]["mean"] / row["reference"]["mean"] - 2) < 0.2
     assert main(["compare", str(a), str(b), "--series", "radius"]) == 2
@@ -298,6 +300,7 @@ def test_compare_agrees_with_itself_and_sees_a_changed_temperature(tmp_path, cap
     assert main(["compare", str(a), str(tmp_path)]) == 2
     assert main(["compare", str(a), str(b), "--after", "1e9"]) == 2
     assert main(["compare", str(a), str(b), "--min-samples", "0"]) == 2
+    assert main(["compare", str(a), str(b), "--max-z", "nan"]) == 2
 
 
 def test_snapshot_picks_add_the_cut_and_halfway_after_it():

@@ -160,28 +160,39 @@ def test_fastest_slip_rate_is_the_largest_eigenvalue_of_the_slip_mobility_times_
 
 
 @pytest.mark.parametrize("radius, subgrid", [(6.0, True), (40.0, False)])
-def test_normal_slip_on_a_mesh_finer_than_the_kernel_takes_the_isotropic_substep_rule(radius, subgrid):
+def test_normal_slip_on_a_mesh_finer_than_the_kernel_takes_the_isotropic_substep_rule(radius, subgrid, tmp_path, capsys):
     """A 42-vertex membrane (mean edge 0.66 R) with c = 12.5 nm: at R = 6 nm its edge is below c and
-    the automatic n of normal slip is the isotropic one; at R = 40 nm it is the normal rule's, from
-    the normal slip's own rate (docs/multirate.md)."""
-    from sibm.integrator import multirate_slip_substeps, subgrid_mesh
+    the automatic n of normal slip is the isotropic one, and `sibm check` says so (and that 2
+    substeps are fewer); at R = 40 nm it is the normal rule's, from the normal slip's own rate
+    (docs/multirate.md)."""
+    from sibm.config import to_toml
+    from sibm.integrator import multirate_slip_substeps, mesh_finer_than_kernel
+
+    def data(slip):
+        return {"grid": {"N": 16, "L": 200.0}, "time": {"scheme": "multirate", "steps": 10},
+                "membrane": {"enabled": True, "subdivisions": 1, "radius": radius, "kappa_s": 2.6e8,
+                             "kappa_b": 5e7, "slip": slip, "gamma": 5e6},
+                "multirate": {"slip_substeps": 2}}
 
     def system(slip):
-        return build(parse_config({"grid": {"N": 16, "L": 200.0}, "time": {"scheme": "multirate", "steps": 10},
-                                   "membrane": {"enabled": True, "subdivisions": 1, "radius": radius, "kappa_s": 2.6e8,
-                                                "kappa_b": 5e7, "slip": slip, "gamma": 5e6},
-                                   "multirate": {"slip_substeps": 2}}))
+        return build(parse_config(data(slip)))
 
     normal, isotropic = system("normal"), system("isotropic")
     c, X = normal.fluid.kernel_width, normal.X0
-    assert subgrid_mesh(normal.system, X, c) is subgrid
+    assert mesh_finer_than_kernel(normal.system, X, c) is subgrid
     n_normal = multirate_slip_substeps(normal.system, X, 1.0, c)
     n_isotropic = multirate_slip_substeps(isotropic.system, X, 1.0, c)
+    config = tmp_path / "normal.toml"
+    config.write_text(to_toml(parse_config(data("normal"))))
+    main(["check", str(config), "--probe-steps", "0"])
+    out = capsys.readouterr().out
+    assert ("mesh finer than the kernel" in out) is subgrid
     if subgrid:
         assert n_normal == n_isotropic
+        assert f"multirate.slip_substeps = 2 is set; the rule gives {n_normal}: FEWER" in out, out
     else:
         mu = fastest_slip_rate(normal.system, X)
-        assert n_normal % 2 == 0 and mu / n_normal <= SLIP_RATE_STEP["normal"] < mu / max(n_normal - 2, 1e-300)
+        assert n_normal > 2 and n_normal % 2 == 0 and mu / n_normal <= SLIP_RATE_STEP["normal"] < mu / (n_normal - 2)
         assert n_normal < n_isotropic
 
 

@@ -76,17 +76,21 @@ def test_compare_z_is_the_difference_in_combined_standard_errors():
 
 def test_effective_samples_is_the_smaller_n_over_tau_and_flags_a_series_of_few_tau():
     """AR(1) with φ = 0.9 has τ_int = 19: 4000 samples are 210 effective ones, 400 are 21. A series
-    of 4 correlation times (φ = 0.999, τ_int = 1999, n = 8000) has its SE underestimated: the
-    estimate's n/τ_int comes out far above the true 4, but still below MIN_EFFECTIVE_SAMPLES."""
+    of 4 correlation times (φ = 0.999, τ_int = 1999, n = 8000) stays below MIN_EFFECTIVE_SAMPLES.
+    An anticorrelated series (φ = −0.9, τ_int = 0.05) counts as no more samples than it has; a
+    constant one, whose SE 0 is exact, as infinitely many."""
     from sibm.statistics import MIN_EFFECTIVE_SAMPLES, compare
 
     long, short = _ar1(0.9, 4000, 300), _ar1(0.9, 400, 301)
     c = compare(long, short)
-    assert c.effective_samples == min(c.a.n / c.a.tau_int, c.b.n / c.b.tau_int) == c.b.n / c.b.tau_int
+    assert c.effective_samples == c.b.n / c.b.tau_int < c.a.n / c.a.tau_int
     assert 150 < c.a.n / c.a.tau_int < 300 and 10 < c.effective_samples < 40
     slow = [compare(_ar1(0.999, 8000, 400 + k), long) for k in range(10)]
     assert all(s.effective_samples < MIN_EFFECTIVE_SAMPLES for s in slow)
-    assert np.mean([s.effective_samples for s in slow]) > 4 * 2  # the estimate sees fewer correlations than there are
+    anti = compare(_ar1(-0.9, 400, 500), _ar1(-0.9, 400, 501))
+    assert anti.a.tau_int < 0.5 and anti.effective_samples == 400
+    constant = compare(np.full(30, 2.0), np.full(30, 2.0))
+    assert constant.effective_samples == np.inf and constant.z == 0
 
 
 def test_exponential_relaxation_recovers_tau_within_its_standard_error():

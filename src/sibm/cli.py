@@ -300,7 +300,7 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
     explicit substeps' limit) or a fluid margin passes ``IMPLICIT_SADDLE_LIMIT``."""
     import numpy as np
 
-    from sibm.integrator import make_stepper, subgrid_mesh
+    from sibm.integrator import make_stepper, mesh_finer_than_kernel, multirate_slip_substeps
     from sibm.run import BlockRunner, DivergenceError
     from sibm.stability import estimate_stability, fastest_slip_rate, implicit_margins
 
@@ -311,9 +311,11 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
              if st.fluid_solve else "the explicit fluid")
     print(f"multirate: {fluid} over dt = {st.dt:g} ns and {st.slip_substeps} slip substeps of {delta:g} ns; "
           f"the explicit step would need: {_rate_limit(explicit)}")
-    if st.system.slip == "normal" and subgrid_mesh(st.system, sim.X0, st.fluid.kernel_width):
-        chosen = ("set by multirate.slip_substeps" if cfg.multirate.slip_substeps is not None
-                  else "the automatic number follows the isotropic rule")
+    if st.system.slip == "normal" and mesh_finer_than_kernel(st.system, sim.X0, st.fluid.kernel_width):
+        rule = multirate_slip_substeps(st.system, sim.X0, st.dt, st.fluid.kernel_width)
+        chosen = ("the automatic number follows the isotropic rule" if cfg.multirate.slip_substeps is None
+                  else f"multirate.slip_substeps = {st.slip_substeps} is set; the rule gives {rule}"
+                  + (": FEWER, expect hot in-plane modes" if st.slip_substeps < rule else ""))
         print(f"multirate: normal slip on a mesh finer than the kernel (mean edge < c = {st.fluid.kernel_width:g} nm): "
               f"the in-plane modes move through the tilted normals, and few substeps heat them (docs/multirate.md); {chosen}")
 
@@ -549,7 +551,7 @@ def _compare(args):
 
     from sibm.statistics import compare
 
-    if args.max_z <= 0 or not 0 <= args.min_p < 1 or not args.min_samples > 0:
+    if not args.max_z > 0 or not 0 <= args.min_p < 1 or not args.min_samples > 0:
         raise ConfigError(f"--max-z {args.max_z} --min-p {args.min_p} --min-samples {args.min_samples}: "
                           "need max-z > 0, 0 ≤ min-p < 1 and min-samples > 0")
     (run, run_after), (ref, ref_after) = (_equilibrated_run(Path(args.run), args.after),
@@ -584,7 +586,8 @@ def _compare(args):
     if args.json:
         print(json.dumps({"run": args.run, "reference": args.reference, "after": run_after, "reference_after": ref_after,
                           "max_z": args.max_z, "min_p": args.min_p, "min_samples": args.min_samples, "series": rows,
-                          "not_compared": skipped, "too_short": short, "agree": agree}))
+                          "not_compared": skipped, "differs": differs, "too_short": short, "agree": agree,
+                          "verdict": "agree" if agree else "disagree" if differs else "inconclusive"}))
     else:
         print(f"{args.run} (time ≥ {run_after:g}) against {args.reference} (time ≥ {ref_after:g}); means ± SE "
               f"(autocorrelation-corrected), z = difference / combined SE, Kolmogorov–Smirnov D and p on effective sizes, "

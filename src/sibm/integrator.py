@@ -334,10 +334,11 @@ SLIP_RATE_STEP = {"isotropic": 1.0, "normal": 0.5}
 """The automatic multirate substep keeps δt μ at most this for the slip's fastest rate μ at the
 initial positions: half the explicit limit 2 for isotropic slip, a quarter for normal slip, whose
 rate grows as thermal roughness tilts the normals into the stiff in-plane modes (measured on the
-162-vertex vesicle within 30 steps: ×1.03 isotropic, ×1.6 normal; docs/multirate.md)."""
+162-vertex vesicle within 30 steps: ×1.03 isotropic, ×1.6 normal; docs/multirate.md). Normal slip
+on a mesh finer than the kernel takes the isotropic entry (:func:`multirate_slip_substeps`)."""
 
 
-def subgrid_mesh(system: ImmersedSystem, X, kernel_width: float) -> bool:
+def mesh_finer_than_kernel(system: ImmersedSystem, X, kernel_width: float) -> bool:
     """Whether the membrane's mean edge at X is shorter than the kernel width c: there the fluid
     barely moves the mesh-scale in-plane modes (the kernel averages over them), so with normal
     slip they move through the tilted normals, where the slip substeps bias them
@@ -350,13 +351,14 @@ def subgrid_mesh(system: ImmersedSystem, X, kernel_width: float) -> bool:
 def multirate_slip_substeps(system: ImmersedSystem, X, dt: float, kernel_width: float) -> int:
     """The smallest even n with (Δt/n) μ ≤ ``SLIP_RATE_STEP[slip]``, μ from
     :func:`sibm.stability.fastest_slip_rate` at X (at least 2). Normal slip on a mesh finer than
-    the kernel (:func:`subgrid_mesh`) takes the isotropic rule, μ of isotropic slip of the same γ:
+    the kernel (:func:`mesh_finer_than_kernel`) takes the isotropic rule, μ of isotropic slip of the same γ:
     on the 2562-vertex stiff vesicle (edge 0.9c) the normal rule's 18 substeps left the shear
-    energy 5.1 % above Monte Carlo, 36 substeps 1.9 %, 72 1.1 %, 144 0.1 % (docs/multirate.md); on
+    energy 6.1 % above Monte Carlo over 7000 ns, and in 300-step restarts 5.1 %, with 36 substeps
+    1.9 %, 72 1.1 %, 144 0.1 % (docs/multirate.md); on
     the 642- and 162-vertex vesicles (edge 1.8–1.9c) the normal rule is exact within 0.3 %."""
     from sibm.stability import fastest_slip_rate
 
-    slip = "isotropic" if system.slip == "normal" and subgrid_mesh(system, X, kernel_width) else system.slip
+    slip = "isotropic" if system.slip == "normal" and mesh_finer_than_kernel(system, X, kernel_width) else system.slip
     rate = fastest_slip_rate(replace(system, slip=slip), X)
     if not np.isfinite(rate):
         raise ValueError(f"the fastest slip rate at the initial positions is {rate}: the forces there are not finite")

@@ -106,9 +106,10 @@ class Comparison(NamedTuple):
 
     @property
     def effective_samples(self) -> float:
-        """The smaller n/τ_int of the two series: z and the KS p-value mean little below
-        :data:`MIN_EFFECTIVE_SAMPLES`."""
-        return min(e.n / e.tau_int for e in (self.a, self.b))
+        """The smaller n/max(τ_int, 1) of the two series (an anticorrelated series carries no more
+        samples than it has), infinite for a constant series (its SE, 0, is exact): z and the KS
+        p-value mean little below :data:`MIN_EFFECTIVE_SAMPLES`."""
+        return min(np.inf if e.stderr == 0 else e.n / max(e.tau_int, 1.0) for e in (self.a, self.b))
 
 
 def compare(a, b) -> Comparison:
