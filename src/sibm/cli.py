@@ -312,10 +312,11 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
     print(f"multirate: {fluid} over dt = {st.dt:g} ns and {st.slip_substeps} slip substeps of {delta:g} ns; "
           f"the explicit step would need: {_rate_limit(explicit)}")
     if st.system.slip == "normal" and mesh_finer_than_kernel(st.system, sim.X0, st.fluid.kernel_width):
-        rule = multirate_slip_substeps(st.system, sim.X0, st.dt, st.fluid.kernel_width)
-        chosen = ("the automatic number follows the isotropic rule" if cfg.multirate.slip_substeps is None
-                  else f"multirate.slip_substeps = {st.slip_substeps} is set; the rule gives {rule}"
-                  + (": FEWER, expect hot in-plane modes" if st.slip_substeps < rule else ""))
+        chosen = "the automatic number follows the isotropic rule"
+        if cfg.multirate.slip_substeps is not None:
+            rule = multirate_slip_substeps(st.system, sim.X0, st.dt, st.fluid.kernel_width)
+            chosen = (f"multirate.slip_substeps = {st.slip_substeps} is set; the rule gives {rule}"
+                      + (": FEWER, expect hot in-plane modes" if st.slip_substeps < rule else ""))
         print(f"multirate: normal slip on a mesh finer than the kernel (mean edge < c = {st.fluid.kernel_width:g} nm): "
               f"the in-plane modes move through the tilted normals, and few substeps heat them (docs/multirate.md); {chosen}")
 
