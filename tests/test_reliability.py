@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from sibm import io, runfolder
+from sibm import builder, io, runfolder
 from sibm.cli import main
 from sibm.config import load_config
 from sibm.integrator import simulate
@@ -140,6 +140,35 @@ def test_resume_allows_a_new_length_and_output_cadence(tmp_path):
     assert main(["resume", str(out), "--steps", "20", "--quiet"]) == 0
     series, _, _ = io.read_trajectory(out)
     np.testing.assert_array_equal(series["step"], np.r_[np.arange(0, 21, 2), np.arange(25, 41, 5)])
+
+
+VESICLE = ["grid.N=12", "time.steps=20", "output.every=5", "output.snapshot_every=10", "output.checkpoint_every=10",
+           "membrane.enabled=true", "membrane.subdivisions=1", "membrane.radius=16.0", "membrane.kappa_s=2.5871e6",
+           "confinement.kind=membrane"]
+
+
+@pytest.mark.parametrize("scheme, keys, rule", [
+    ("multirate", {"slip_substeps"}, "sibm.integrator.multirate_slip_substeps"),
+    ("mc", {"step_size", "solute_step_size", "dilation_step"}, "sibm.mc.default_step_size"),
+])
+def test_a_run_keeps_the_step_defaults_it_derived_so_a_resume_takes_the_same_step(tmp_path, monkeypatch, scheme, keys, rule):
+    """The defaults derived from the initial positions (an eigenvalue, the mesh) are written into
+    config.toml at the start; a resume takes them from there, not from the rule (here replaced by
+    one that fails), and continues bit for bit the run that was not interrupted."""
+    sets = [f"--set={s}" for s in VESICLE + [f"time.scheme={scheme}"]]
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    assert main(["run", str(TINY), "--out", str(full), "--quiet", *sets]) == 0
+    assert main(["run", str(TINY), "--out", str(cut), "--quiet", *sets, "--set=time.steps=10"]) == 0
+    written = load_config(cut / io.CONFIG).model_dump()[scheme]
+    stepper = builder.build(load_config(TINY, VESICLE + [f"time.scheme={scheme}"])).stepper
+    assert {k: written[k] for k in keys} == {k: getattr(stepper, k) for k in keys}
+
+    def changed_rule(*args, **kwargs):
+        raise AssertionError("the resume derived the default again")
+
+    monkeypatch.setattr(rule, changed_rule)
+    assert main(["resume", str(cut), "--steps", "10", "--quiet"]) == 0
+    _assert_same_run(full, cut)
 
 
 def test_out_must_be_a_new_or_empty_folder(tmp_path, capsys):

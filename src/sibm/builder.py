@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm.config import DEFAULT_VERTEX_DRAG, RunConfig, read_positions
+from sibm.config import DEFAULT_VERTEX_DRAG, ConfigError, RunConfig, parse_config, read_positions
 from sibm.energy import ImmersedSystem, Term
 from sibm.fluid import equilibrium_velocity
 from sibm.grid import Grid
@@ -149,6 +149,27 @@ def build(config: RunConfig) -> Simulation:
     stepper = make_stepper(fluid, system, cfg.time.dt, cfg.time.scheme, **options)
     key, key_initial = jax.random.split(_replica_key(cfg))
     return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system), guards)
+
+
+STEP_DEFAULT_KEYS = {"multirate": ("slip_substeps",), "implicit": ("slip_substeps",),
+                     "mc": ("step_size", "solute_step_size", "dilation_step")}
+"""Per ``time.scheme``, the keys of its config section whose defaults the step derives from the
+initial positions (an eigenvalue of the Hessian, the mesh's edge lengths): :func:`with_step_defaults`."""
+
+
+def with_step_defaults(config: RunConfig, stepper) -> RunConfig:
+    """``config`` with the keys of :data:`STEP_DEFAULT_KEYS` it leaves unset written in as ``stepper``
+    took them. A run's config.toml holds them, so that its resume takes the very step it started
+    with, also under a later sibm whose rule for the default differs."""
+    section = config.time.scheme
+    data = config.model_dump()
+    for key in STEP_DEFAULT_KEYS.get(section, ()):
+        if data[section][key] is None:
+            data[section][key] = getattr(stepper, key)
+    try:
+        return parse_config(data)
+    except ConfigError as error:
+        raise ConfigError(f"a default the step derived from the initial positions is out of range: {error}") from None
 
 
 def _replica_key(cfg: RunConfig):

@@ -736,8 +736,16 @@ def _error_log(args) -> Path:
     return Path("sibm-error.log")
 
 
+COMPILING_COMMANDS = ("run", "check", "resume", "sweep")
+"""The commands that build and step a run, for which JAX's compilation cache is turned on (sibm.cache)."""
+
+
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
+    if args.command in COMPILING_COMMANDS:
+        from sibm.cache import enable_compilation_cache
+
+        enable_compilation_cache()
     try:
         return args.func(args)
     except ConfigError as error:

@@ -435,8 +435,10 @@ _PARAMETERS_INTRO = """# Configuration parameters
 
 A run is described by a TOML file; every key is optional and the defaults are Table 2's values where
 the paper gives one. Units are the paper's: nm, ns, amu, K. `sibm run` writes the fully resolved
-configuration (every default, and the kernel width resolved to its value) to `RUN/config.toml`,
-which reruns to the identical result. Override any key on the command line with
+configuration (every default, the kernel width resolved to its value, and the step's defaults
+derived from the initial positions: `multirate.slip_substeps` or `implicit.slip_substeps` of those
+schemes, `mc.step_size`, `mc.solute_step_size` and `mc.dilation_step` of Monte Carlo) to
+`RUN/config.toml`, which reruns to the identical result; `sibm resume` takes the step from there. Override any key on the command line with
 `--set section.key=value` (values parsed as TOML; strings may be bare).
 
 Checks made before anything runs (each with a one-line error naming the key, the value and what is

@@ -7,6 +7,7 @@ discretizations and their convergence are documented in ``docs/membrane/``.
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from sibm.mesh import Mesh, face_area_vectors, face_areas, vertex_areas
@@ -65,8 +66,9 @@ def _metric(X, mesh: Mesh):
     return jnp.einsum("fia,fib->fab", D, D)  # G = (∂X/∂q)ᵀ(∂X/∂q), eq. (2.7)
 
 
+@jax.jit
 def reference_geometry(Z, mesh: Mesh) -> Reference:
-    """The :class:`Reference` of configuration ``Z``."""
+    """The :class:`Reference` of configuration ``Z`` (compiled: it is called outside the step)."""
     G0 = _metric(Z, mesh)
     return Reference(jnp.linalg.inv(G0), 0.5 * jnp.sqrt(jnp.linalg.det(G0)))
 

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm import io
-from sibm.builder import Simulation, build
+from sibm.builder import Simulation, build, with_step_defaults
 from sibm.config import ConfigError, RunConfig, load_config, parse_config, replica_configs, to_toml
 from sibm.run import Interrupt, Outcome, RunProgress, run_loop
 
@@ -80,7 +80,8 @@ def replica_folders(folder: Path) -> list[Path]:
 
 
 def start(config: RunConfig, folder: Path, quiet: bool = False) -> Outcome:
-    """A new run of ``config`` in ``folder``: resolved config.toml, the step-0 checkpoint, the
+    """A new run of ``config`` in ``folder``: resolved config.toml (with the step's defaults derived
+    from the initial positions: :func:`sibm.builder.with_step_defaults`), the step-0 checkpoint, the
     trajectory with its step-0 record, then checkpointed blocks up to ``time.steps``. With
     ``run.replicas`` = K > 1, ``folder`` holds the batch's config.toml and K run folders
     (:func:`replica_folder`), advanced together, and ensemble.json at the end."""
@@ -89,15 +90,15 @@ def start(config: RunConfig, folder: Path, quiet: bool = False) -> Outcome:
         configs = replica_configs(config)
         sims = [build(c) for c in configs]  # every input check (files, positions, mesh) before anything is written
         _check_batchable(sims)
+        texts = [to_toml(with_step_defaults(sim.config, sim.stepper)) for sim in sims]
         _new_folder(folder)
         locks.enter_context(io.FolderLock(folder))
         runs = []
-        for index, sim in enumerate(sims):
+        for index, (sim, text) in enumerate(zip(sims, texts)):
             sub = folder if len(sims) == 1 else replica_folder(folder, index)
             if sub != folder:
                 _new_folder(sub)
                 locks.enter_context(io.FolderLock(sub))
-            text = to_toml(sim.config)
             _write_config(sub, text)
             state = sim.initial_state()
             progress = RunProgress(state, 0, 0, np.zeros(sim.fluid.grid.spectral_shape))
@@ -105,7 +106,7 @@ def start(config: RunConfig, folder: Path, quiet: bool = False) -> Outcome:
             io.create_trajectory(sub, sim.faces)
             runs.append(_Run(sim, sub, progress, text))
         if len(sims) > 1:  # last: a batch folder with a config.toml has all its replicas
-            _write_config(folder, to_toml(config))
+            _write_config(folder, to_toml(with_step_defaults(config, sims[0].stepper)))  # replicas share one step
         return _run(runs, folder, interrupt, quiet)
 
 

@@ -83,7 +83,7 @@ def make_cell_grid(X_membrane, c, L, margin: float = 2.0, area_per_vertex: float
     if n < 3:
         return None
     probe = CellGrid(float(L), n, 1)
-    counts = np.bincount(np.asarray(_cell_index(jnp.asarray(X_membrane), probe)), minlength=n**3)
+    counts = np.bincount(np.asarray(jax.jit(_cell_index, static_argnums=1)(jnp.asarray(X_membrane), probe)), minlength=n**3)
     capacity = margin * max(1, counts.max())
     if area_per_vertex is not None:
         capacity = max(capacity, CELL_AREA_FACTOR * probe.width**2 / area_per_vertex)
@@ -223,11 +223,15 @@ def barrier_climbs(X_membrane, center, c, L, directions: int = 64, seed: int = 0
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     R = radius[np.argmax(u @ (rel / radius[:, None]).T, axis=1)][:, None]
 
-    def per_point(points):
-        d = minimum_image(jnp.asarray(points)[:, None, :] - jnp.asarray(X)[None], L)
-        return np.asarray(jnp.sum(theta(_pair_distance(d), c), axis=1))
+    climbs = _theta_sums(jnp.asarray(center + R * u), X, c, L) - _theta_sums(jnp.asarray(center + (R - c) * u), X, c, L)
+    return np.asarray(climbs)
 
-    return per_point(center + R * u) - per_point(center + (R - c) * u)
+
+@jax.jit
+def _theta_sums(points, X_membrane, c, L):
+    """Σ_ℓ Θ(|p − X_ℓ|)/λ for every point p (all pairs; compiled, as it is called outside the step)."""
+    d = minimum_image(points[:, None, :] - X_membrane[None], L)
+    return jnp.sum(theta(_pair_distance(d), c), axis=1)
 
 
 def weakest_crossing_energy(X_membrane, mesh, strength, c, L):

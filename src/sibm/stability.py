@@ -155,6 +155,13 @@ vesicle with normal slip, fluid channel; docs/implicit.md). c = 1 makes it relat
 distance from the singular x = −1."""
 
 
+def _force_derivative(system, X, t: float):
+    """v ↦ −H(X)v, the derivative of the forces at (X, t) along v, as a jvp to be traced inside the
+    caller's jitted product (an eager ``jax.linearize`` compiles every primitive of the force on
+    its own: 40 s of each build of a 162-vertex vesicle)."""
+    return lambda v: jax.jvp(lambda Y: system.forces(Y, t), (X,), (v,))[1]
+
+
 def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_below: Optional[int] = None
                      ) -> ImplicitMargins:
     """:class:`ImplicitMargins` at X by ARPACK (``scipy.sparse.linalg``) on the operators, applied
@@ -171,13 +178,18 @@ def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_
 
     X = jnp.asarray(X)
     shape, n = X.shape, X.size
-    _, minus_hessian = stepper.linearized_forces(X, t)
-    stencil = make_stencil(X, stepper.fluid.grid, stepper.fluid.kernel_width)
-    fluid = stepper.fluid_mobility(stencil)
-    _, slip_root = stepper.system.slip_operators(X)
+    minus_hessian = _force_derivative(stepper.system, X, t)
     delta = stepper.dt / stepper.slip_substeps
-    fluid_op = jax.jit(lambda v: -0.5 * fluid(minus_hessian(v.reshape(shape))).reshape(-1))
-    slip_op = jax.jit(lambda v: -slip_root(minus_hessian(slip_root(v.reshape(shape), 0.5 * delta)), 0.5 * delta).reshape(-1))
+
+    @jax.jit
+    def fluid_op(v):
+        fluid = stepper.fluid_mobility(make_stencil(X, stepper.fluid.grid, stepper.fluid.kernel_width))
+        return -0.5 * fluid(minus_hessian(v.reshape(shape))).reshape(-1)
+
+    @jax.jit
+    def slip_op(v):
+        _, slip_root = stepper.system.slip_operators(X)
+        return -slip_root(minus_hessian(slip_root(v.reshape(shape), 0.5 * delta)), 0.5 * delta).reshape(-1)
 
     if n <= (DENSE_MARGINS if dense_below is None else dense_below):  # ARPACK wants n ≫ k = 1
         extremes = []
@@ -207,9 +219,12 @@ def fastest_slip_rate(system, X, t: float = 0.0, tolerance: float = 1e-3, dense_
 
     X = jnp.asarray(X)
     shape, n = X.shape, X.size
-    _, minus_hessian = jax.linearize(lambda Y: system.forces(Y, t), X)
-    _, root = system.slip_operators(X)
-    op = jax.jit(lambda v: -root(minus_hessian(root(v.reshape(shape), 1.0)), 1.0).reshape(-1))
+    minus_hessian = _force_derivative(system, X, t)
+
+    @jax.jit
+    def op(v):
+        _, root = system.slip_operators(X)
+        return -root(minus_hessian(root(v.reshape(shape), 1.0)), 1.0).reshape(-1)
     if n <= (DENSE_MARGINS if dense_below is None else dense_below):
         return float(np.abs(np.linalg.eigvalsh(np.asarray(jax.vmap(op)(jnp.eye(n))))).max())
     matvec = LinearOperator((n, n), matvec=lambda v: np.asarray(op(jnp.asarray(v, dtype=jnp.float64))), dtype=np.float64)

@@ -179,7 +179,9 @@ def run_point(base_text: str, overrides: list, folder: str) -> dict:
     """One point, on a worker: start it, resume it, or skip it when it has ended already.
     Returns {"outcome": done/diverged/interrupted, "ran": whether it ran now, "seconds"}."""
     from sibm import runfolder
+    from sibm.cache import enable_compilation_cache
 
+    enable_compilation_cache()  # a Dask worker is a process of its own
     folder = Path(folder)
     state = point_state(folder)
     if state in ("done", "diverged"):

@@ -1,0 +1,57 @@
+"""JAX's persistent compilation cache (sibm.cache): where it lives, how it is turned off, and that
+a second `sibm run` of one config loads its programs instead of compiling them."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+
+from sibm.cache import CACHE_ENV, cache_folder, enable_compilation_cache
+
+from test_cli import TINY
+
+
+def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.delenv(CACHE_ENV, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert cache_folder() == tmp_path / "sibm" / "jax"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert cache_folder() == Path.home() / ".cache" / "sibm" / "jax"
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "mine"))
+    assert cache_folder() == tmp_path / "mine"
+    for off in ("off", "OFF", "0", ""):
+        monkeypatch.setenv(CACHE_ENV, off)
+        assert cache_folder() is None
+
+
+def test_a_configured_cache_is_kept_and_a_folder_that_cannot_be_made_is_reported(tmp_path, capsys):
+    configured = jax.config.jax_compilation_cache_dir  # the test session's (conftest)
+    assert enable_compilation_cache(tmp_path / "other") == Path(configured)
+    assert jax.config.jax_compilation_cache_dir == configured and not (tmp_path / "other").exists()
+    (tmp_path / "file").write_text("")
+    jax.config.update("jax_compilation_cache_dir", None)
+    try:
+        assert enable_compilation_cache(tmp_path / "file" / "cache") is None
+        assert jax.config.jax_compilation_cache_dir is None
+    finally:
+        jax.config.update("jax_compilation_cache_dir", configured)
+    err = capsys.readouterr().err
+    assert "cannot be created" in err and CACHE_ENV in err and err.count("\n") == 1
+
+
+def test_a_second_run_of_a_config_loads_its_programs_from_the_cache(tmp_path):
+    """Two `sibm run` processes of the tiny example with one cache folder: the first stores its
+    programs, the second finds every one and stores none."""
+    cache = tmp_path / "cache"
+    env = {**os.environ, CACHE_ENV: str(cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+
+    def run(name):
+        subprocess.run([sys.executable, "-m", "sibm", "run", str(TINY), "--out", str(tmp_path / name), "--quiet"],
+                       env=env, check=True)
+        return {p.name for p in cache.iterdir()}
+
+    first = run("first")
+    assert len(first) >= 3  # the step's block, the observers, the checkpoint's programs
+    assert run("second") == first
