@@ -16,22 +16,28 @@ from sibm.mesh import Mesh, face_area_vectors, face_areas, vertex_areas
 def edge_dihedral_angles(X, mesh: Mesh):
     """Signed exterior dihedral angle θ_e at every edge, positive where the surface is convex:
     the angle between the outward normals of the two faces sharing the edge."""
+    return _edge_lengths_and_angles(X, mesh)[1]
+
+
+def _edge_lengths_and_angles(X, mesh: Mesh):
+    """(ℓ_e, θ_e) of every edge, from one gather of the edges' ends and one of their faces' normals."""
     X = jnp.asarray(X)
     area_vectors = face_area_vectors(X, mesh)
-    n = area_vectors / jnp.linalg.norm(area_vectors, axis=-1, keepdims=True)
-    n1, n2 = n[mesh.edge_faces[:, 0]], n[mesh.edge_faces[:, 1]]
-    e = X[mesh.edges[:, 1]] - X[mesh.edges[:, 0]]
-    e_unit = e / jnp.linalg.norm(e, axis=-1, keepdims=True)
+    normals = (area_vectors / jnp.linalg.norm(area_vectors, axis=-1, keepdims=True))[mesh.edge_faces]
+    n1, n2 = normals[:, 0], normals[:, 1]
+    ends = X[mesh.edges]
+    e = ends[:, 1] - ends[:, 0]
+    lengths = jnp.linalg.norm(e, axis=-1)
     # face 0 of the edge traverses i→j; for a convex edge n1 × n2 points along i→j
-    return jnp.arctan2(jnp.einsum("ei,ei->e", jnp.cross(n1, n2), e_unit), jnp.einsum("ei,ei->e", n1, n2))
+    angles = jnp.arctan2(jnp.einsum("ei,ei->e", jnp.cross(n1, n2), e) / lengths, jnp.einsum("ei,ei->e", n1, n2))
+    return lengths, angles
 
 
 def integrated_mean_curvature(X, mesh: Mesh):
     """M_i = ¼ Σ_{edges e ∋ i} ℓ_e θ_e (Jülicher), the integral of the mean curvature (c₁ + c₂)/2
     over the barycentric cell of vertex i, shape (V,)."""
-    X = jnp.asarray(X)
-    lengths = jnp.linalg.norm(X[mesh.edges[:, 1]] - X[mesh.edges[:, 0]], axis=-1)
-    quarter = 0.25 * lengths * edge_dihedral_angles(X, mesh)
+    lengths, angles = _edge_lengths_and_angles(X, mesh)
+    quarter = 0.25 * lengths * angles
     return jnp.zeros(X.shape[0]).at[mesh.edges].add(jnp.stack([quarter, quarter], axis=1))
 
 

@@ -81,9 +81,9 @@ def icosphere(level: int):
 
 
 def _face_vertices(X, mesh: Mesh):
-    X = jnp.asarray(X)
-    f = mesh.faces
-    return X[f[:, 0]], X[f[:, 1]], X[f[:, 2]]
+    """(x₀, x₁, x₂) of every face, each (F, 3), from one gather."""
+    corners = jnp.asarray(X)[mesh.faces]
+    return corners[:, 0], corners[:, 1], corners[:, 2]
 
 
 def face_area_vectors(X, mesh: Mesh):
@@ -106,7 +106,7 @@ def face_normals(X, mesh: Mesh):
 def vertex_areas(X, mesh: Mesh):
     """Barycentric vertex areas: one third of the area of every incident triangle, shape (V,).
     They sum to the total area."""
-    third = jnp.repeat(face_areas(X, mesh)[:, None] / 3.0, 3, axis=1)
+    third = jnp.broadcast_to(face_areas(X, mesh)[:, None] / 3.0, mesh.faces.shape)
     return jnp.zeros(X.shape[0]).at[mesh.faces].add(third)
 
 
