@@ -171,6 +171,16 @@ def test_a_run_keeps_the_step_defaults_it_derived_so_a_resume_takes_the_same_ste
     _assert_same_run(full, cut)
 
 
+def test_the_implicit_steps_substep_count_is_written_in_and_a_set_default_is_kept():
+    """with_step_defaults for the third scheme that derives a default (implicit.slip_substeps), and
+    a key the config sets stays as it is."""
+    for scheme, set_, derived in (("implicit", [], "slip_substeps"), ("multirate", ["multirate.slip_substeps=6"], None)):
+        config = load_config(TINY, VESICLE + [f"time.scheme={scheme}"] + set_)
+        stepper = builder.build(config).stepper
+        written = builder.with_step_defaults(config, stepper).model_dump()[scheme]
+        assert written["slip_substeps"] == (stepper.slip_substeps if derived else 6)
+
+
 def test_out_must_be_a_new_or_empty_folder(tmp_path, capsys):
     busy = tmp_path / "busy"
     busy.mkdir()

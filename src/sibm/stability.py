@@ -23,12 +23,14 @@ physical relaxation away from a saddle; its verdict is the rate criterion Δt �
 """
 
 from dataclasses import replace
+from functools import partial
 from typing import Callable, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sibm.coupling import make_stencil
 from sibm.integrator import State, make_stepper
 from sibm.run import BlockRunner, DivergenceError
 
@@ -155,11 +157,33 @@ vesicle with normal slip, fluid channel; docs/implicit.md). c = 1 makes it relat
 distance from the singular x = −1."""
 
 
-def _force_derivative(system, X, t: float):
-    """v ↦ −H(X)v, the derivative of the forces at (X, t) along v, as a jvp to be traced inside the
-    caller's jitted product (an eager ``jax.linearize`` compiles every primitive of the force on
-    its own: 40 s of each build of a 162-vertex vesicle)."""
-    return lambda v: jax.jvp(lambda Y: system.forces(Y, t), (X,), (v,))[1]
+def _force_derivative(system, X, t, v):
+    """−H(X)v, the derivative of the forces at (X, t) along v: a jvp, traced inside the jitted
+    products below with X an argument (an eager ``jax.linearize`` compiled every primitive of the
+    force on its own, 40 s of each build of a 162-vertex vesicle; X closed over was constant-folded)."""
+    return jax.jvp(lambda Y: system.forces(Y, t), (X,), (v,))[1]
+
+
+@jax.jit
+def _fluid_margin_product(stepper, X, t, v):
+    """−½ M_f H v, M_f the fluid channel's mobility over Δt at X (:func:`implicit_margins`)."""
+    fluid = stepper.fluid_mobility(make_stencil(X, stepper.fluid.grid, stepper.fluid.kernel_width))
+    return -0.5 * fluid(_force_derivative(stepper.system, X, t, v.reshape(X.shape))).reshape(-1)
+
+
+@jax.jit
+def _slip_margin_product(stepper, X, t, v):
+    """B H B v with B = (½ δt Υ⁻¹)^½ at X (:func:`implicit_margins`)."""
+    _, root = stepper.system.slip_operators(X)
+    c = 0.5 * stepper.dt / stepper.slip_substeps
+    return -root(_force_derivative(stepper.system, X, t, root(v.reshape(X.shape), c)), c).reshape(-1)
+
+
+@jax.jit
+def _slip_rate_product(system, X, t, v):
+    """B H B v with B = (Υ⁻¹)^½ at X (:func:`fastest_slip_rate`)."""
+    _, root = system.slip_operators(X)
+    return -root(_force_derivative(system, X, t, root(v.reshape(X.shape), 1.0)), 1.0).reshape(-1)
 
 
 def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_below: Optional[int] = None
@@ -174,22 +198,10 @@ def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_
     ``dense_below`` coordinates (default ``DENSE_MARGINS``) the operators are formed densely instead."""
     from scipy.sparse.linalg import LinearOperator, eigs, eigsh
 
-    from sibm.coupling import make_stencil
-
     X = jnp.asarray(X)
-    shape, n = X.shape, X.size
-    minus_hessian = _force_derivative(stepper.system, X, t)
-    delta = stepper.dt / stepper.slip_substeps
-
-    @jax.jit
-    def fluid_op(v):
-        fluid = stepper.fluid_mobility(make_stencil(X, stepper.fluid.grid, stepper.fluid.kernel_width))
-        return -0.5 * fluid(minus_hessian(v.reshape(shape))).reshape(-1)
-
-    @jax.jit
-    def slip_op(v):
-        _, slip_root = stepper.system.slip_operators(X)
-        return -slip_root(minus_hessian(slip_root(v.reshape(shape), 0.5 * delta)), 0.5 * delta).reshape(-1)
+    n = X.size
+    fluid_op = partial(_fluid_margin_product, stepper, X, t)
+    slip_op = partial(_slip_margin_product, stepper, X, t)
 
     if n <= (DENSE_MARGINS if dense_below is None else dense_below):  # ARPACK wants n ≫ k = 1
         extremes = []
@@ -218,13 +230,8 @@ def fastest_slip_rate(system, X, t: float = 0.0, tolerance: float = 1e-3, dense_
     from scipy.sparse.linalg import LinearOperator, eigsh
 
     X = jnp.asarray(X)
-    shape, n = X.shape, X.size
-    minus_hessian = _force_derivative(system, X, t)
-
-    @jax.jit
-    def op(v):
-        _, root = system.slip_operators(X)
-        return -root(minus_hessian(root(v.reshape(shape), 1.0)), 1.0).reshape(-1)
+    n = X.size
+    op = partial(_slip_rate_product, system, X, t)
     if n <= (DENSE_MARGINS if dense_below is None else dense_below):
         return float(np.abs(np.linalg.eigvalsh(np.asarray(jax.vmap(op)(jnp.eye(n))))).max())
     matvec = LinearOperator((n, n), matvec=lambda v: np.asarray(op(jnp.asarray(v, dtype=jnp.float64))), dtype=np.float64)
