@@ -147,11 +147,11 @@ VESICLE = ["grid.N=12", "time.steps=20", "output.every=5", "output.snapshot_ever
            "confinement.kind=membrane"]
 
 
-@pytest.mark.parametrize("scheme, keys, rule", [
-    ("multirate", {"slip_substeps"}, "sibm.integrator.multirate_slip_substeps"),
-    ("mc", {"step_size", "solute_step_size", "dilation_step"}, "sibm.mc.default_step_size"),
+@pytest.mark.parametrize("scheme, keys, rules", [
+    ("multirate", {"slip_substeps"}, ["sibm.integrator.multirate_slip_substeps"]),
+    ("mc", {"step_size", "solute_step_size", "dilation_step"}, ["sibm.mc.default_step_size", "sibm.mc.default_dilation_step"]),
 ])
-def test_a_run_keeps_the_step_defaults_it_derived_so_a_resume_takes_the_same_step(tmp_path, monkeypatch, scheme, keys, rule):
+def test_a_run_keeps_the_step_defaults_it_derived_so_a_resume_takes_the_same_step(tmp_path, monkeypatch, scheme, keys, rules):
     """The defaults derived from the initial positions (an eigenvalue, the mesh) are written into
     config.toml at the start; a resume takes them from there, not from the rule (here replaced by
     one that fails), and continues bit for bit the run that was not interrupted."""
@@ -166,7 +166,8 @@ def test_a_run_keeps_the_step_defaults_it_derived_so_a_resume_takes_the_same_ste
     def changed_rule(*args, **kwargs):
         raise AssertionError("the resume derived the default again")
 
-    monkeypatch.setattr(rule, changed_rule)
+    for rule in rules:
+        monkeypatch.setattr(rule, changed_rule)
     assert main(["resume", str(cut), "--steps", "10", "--quiet"]) == 0
     _assert_same_run(full, cut)
 
@@ -174,11 +175,11 @@ def test_a_run_keeps_the_step_defaults_it_derived_so_a_resume_takes_the_same_ste
 def test_the_implicit_steps_substep_count_is_written_in_and_a_set_default_is_kept():
     """with_step_defaults for the third scheme that derives a default (implicit.slip_substeps), and
     a key the config sets stays as it is."""
-    for scheme, set_, derived in (("implicit", [], "slip_substeps"), ("multirate", ["multirate.slip_substeps=6"], None)):
-        config = load_config(TINY, VESICLE + [f"time.scheme={scheme}"] + set_)
-        stepper = builder.build(config).stepper
-        written = builder.with_step_defaults(config, stepper).model_dump()[scheme]
-        assert written["slip_substeps"] == (stepper.slip_substeps if derived else 6)
+    config = load_config(TINY, VESICLE + ["time.scheme=implicit"])
+    stepper = builder.build(config).stepper
+    assert builder.with_step_defaults(config, stepper).implicit.slip_substeps == stepper.slip_substeps >= 1
+    config = load_config(TINY, VESICLE + ["time.scheme=multirate", "multirate.slip_substeps=6"])
+    assert builder.with_step_defaults(config, builder.build(config).stepper).multirate.slip_substeps == 6
 
 
 def test_out_must_be_a_new_or_empty_folder(tmp_path, capsys):
