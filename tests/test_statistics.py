@@ -46,6 +46,21 @@ def test_stderr_covers_the_mean_of_correlated_series():
 
 
 
+def test_a_short_uncorrelated_series_does_not_get_a_shrunken_standard_error():
+    """On 66 uncorrelated values (the record count of a few thousand ns of the 2562-vertex runs)
+    the sample autocorrelations scatter by 1/√66 ≈ 0.12, and Sokal's window can close on a τ_int
+    far below 1. |mean/SE| > 1.96 must then come out no more often than for the plain SE, which
+    is about 5.4 % here (Student's t with 65 degrees of freedom). Tolerance: 3 binomial SEs over
+    2000 series. Without the floor τ_int ≥ 1 the rate was 12.4 %."""
+    from scipy.stats import t as student
+
+    rng = np.random.default_rng(7)
+    n, series = 66, 2000
+    z = np.array([(lambda x: x.mean() / mean_stderr(x).stderr)(rng.normal(size=n)) for _ in range(series)])
+    nominal = 2 * student.sf(1.96 * np.sqrt((n - 1) / n), n - 1)  # x.var() has ddof = 0
+    assert np.mean(np.abs(z) > 1.96) < nominal + 3 * np.sqrt(nominal * (1 - nominal) / series)
+
+
 def test_two_sample_ks_counts_correlated_draws_by_their_effective_size():
     """Two AR(1) series (τ_int = (1 + φ)/(1 − φ) = 19) of one law pass at about the test's level
     (the naive test, counting every draw as independent, would reject most such pairs); shifted by
@@ -77,8 +92,8 @@ def test_compare_z_is_the_difference_in_combined_standard_errors():
 def test_effective_samples_is_the_smaller_n_over_tau_and_flags_a_series_of_few_tau():
     """AR(1) with φ = 0.9 has τ_int = 19: 4000 samples are 210 effective ones, 400 are 21. A series
     of 4 correlation times (φ = 0.999, τ_int = 1999, n = 8000) stays below MIN_EFFECTIVE_SAMPLES.
-    An anticorrelated series (φ = −0.9, τ_int = 0.05) counts as no more samples than it has; a
-    constant one, whose SE 0 is exact, as infinitely many."""
+    An anticorrelated series (φ = −0.9, τ_int = 0.05) is given τ_int = 1, so it counts as the
+    samples it has; a constant one, whose SE 0 is exact, as infinitely many."""
     from sibm.statistics import MIN_EFFECTIVE_SAMPLES, compare
 
     long, short = _ar1(0.9, 4000, 300), _ar1(0.9, 400, 301)
@@ -88,7 +103,7 @@ def test_effective_samples_is_the_smaller_n_over_tau_and_flags_a_series_of_few_t
     slow = [compare(_ar1(0.999, 8000, 400 + k), long) for k in range(10)]
     assert all(s.effective_samples < MIN_EFFECTIVE_SAMPLES for s in slow)
     anti = compare(_ar1(-0.9, 400, 500), _ar1(-0.9, 400, 501))
-    assert anti.a.tau_int < 0.5 and anti.effective_samples == 400
+    assert anti.a.tau_int == 1.0 and anti.effective_samples == 400
     constant = compare(np.full(30, 2.0), np.full(30, 2.0))
     assert constant.effective_samples == np.inf and constant.z == 0
 

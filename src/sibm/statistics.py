@@ -25,7 +25,16 @@ def autocorrelation(x) -> np.ndarray:
 
 
 def integrated_autocorrelation_time(x, window_factor: float = 5.0) -> float:
-    """τ_int = 1 + 2 Σ_{t=1}^{M} ρ(t) with Sokal's automatic window: the smallest M ≥ c τ_int(M)."""
+    """τ_int = 1 + 2 Σ_{t=1}^{M} ρ(t) with Sokal's automatic window, the smallest M ≥ c τ_int(M);
+    at least 1.
+
+    Why the floor: on a short series the sample ρ(t) scatter by about 1/√n around 0. When their
+    first terms happen to be negative, the window closes at once on a τ_int well below 1. On
+    uncorrelated series of 66 values the median estimate was 0.72, and |mean/SE| > 1.96 came out
+    in 12.4 % of them rather than 5 %; with the floor, 4.5 % (``tests/test_statistics.py``). The
+    series here are sampled from reversible dynamics, whose autocorrelations are positive, or
+    from Markov chains. Where a chain really is anticorrelated, the floor only makes its SE
+    conservative."""
     rho = autocorrelation(x)
     if rho.size < 2:
         return 1.0
@@ -33,7 +42,7 @@ def integrated_autocorrelation_time(x, window_factor: float = 5.0) -> float:
     m = np.arange(rho.size)
     ok = m >= window_factor * tau
     window = int(np.argmax(ok)) if ok.any() else rho.size - 1
-    return float(max(tau[window], 1.0 / rho.size))
+    return float(max(tau[window], 1.0))
 
 
 def mean_stderr(x) -> SeriesEstimate:
@@ -106,10 +115,10 @@ class Comparison(NamedTuple):
 
     @property
     def effective_samples(self) -> float:
-        """The smaller n/max(τ_int, 1) of the two series (an anticorrelated series carries no more
-        samples than it has), infinite for a constant series (its SE, 0, is exact): z and the KS
-        p-value mean little below :data:`MIN_EFFECTIVE_SAMPLES`."""
-        return min(np.inf if e.stderr == 0 else e.n / max(e.tau_int, 1.0) for e in (self.a, self.b))
+        """The smaller n/τ_int of the two series (τ_int ≥ 1, so never more samples than a series
+        has), infinite for a constant series (its SE, 0, is exact): z and the KS p-value mean
+        little below :data:`MIN_EFFECTIVE_SAMPLES`."""
+        return min(np.inf if e.stderr == 0 else e.n / e.tau_int for e in (self.a, self.b))
 
 
 def compare(a, b) -> Comparison:
