@@ -51,7 +51,7 @@ def test_a_short_uncorrelated_series_does_not_get_a_shrunken_standard_error():
     the sample autocorrelations scatter by 1/√66 ≈ 0.12, and Sokal's window can close on a τ_int
     far below 1. |mean/SE| > 1.96 must then come out no more often than for the plain SE, which
     is about 5.4 % here (Student's t with 65 degrees of freedom). Tolerance: 3 binomial SEs over
-    2000 series. Without the floor τ_int ≥ 1 the rate was 12.4 %."""
+    2000 series. Without the floor τ_int ≥ 1 the rate was 14.5 %."""
     from scipy.stats import t as student
 
     rng = np.random.default_rng(7)

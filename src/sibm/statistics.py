@@ -31,7 +31,8 @@ def integrated_autocorrelation_time(x, window_factor: float = 5.0) -> float:
     Why the floor: on a short series the sample ρ(t) scatter by about 1/√n around 0. When their
     first terms happen to be negative, the window closes at once on a τ_int well below 1. On
     uncorrelated series of 66 values the median estimate was 0.72, and |mean/SE| > 1.96 came out
-    in 12.4 % of them rather than 5 %; with the floor, 4.5 % (``tests/test_statistics.py``). The
+    in 14.5 % of them rather than about 5 % (the 2000 series of ``tests/test_statistics.py``); with
+    the floor the test passes. The
     series here are sampled from reversible dynamics, whose autocorrelations are positive, or
     from Markov chains. Where a chain really is anticorrelated, the floor only makes its SE
     conservative."""
