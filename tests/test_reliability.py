@@ -196,6 +196,55 @@ def test_out_must_be_a_new_or_empty_folder(tmp_path, capsys):
     assert main(["run", str(TINY), "--out", str(empty), "--quiet", "--set", "time.steps=10"]) == 0
 
 
+def test_a_run_started_from_another_folder_is_the_run_with_that_folders_positions(tmp_path, monkeypatch):
+    """`sibm run --from A` starts at A's checkpointed positions and is otherwise the config's own
+    run: bit for bit the run whose solutes.positions file holds those positions. Its resume reads
+    its own checkpoint, not A (gone by then)."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(TINY), "--out", "a", "--quiet", "--set", "time.steps=10", "--set", "seed=7"]) == 0
+    X = io.load_checkpoint(tmp_path / "a")["X"]
+    assert np.all((X >= 0) & (X < 62.5)) and not np.array_equal(X, builder.build(load_config(TINY)).X0)
+    np.save(tmp_path / "x.npy", X)
+    assert main(["run", str(TINY), "--out", "from", "--from", "a", "--quiet", "--set", "time.steps=20"]) == 0
+    assert main(["run", str(TINY), "--out", "file", "--quiet", "--set", "time.steps=20",
+                 "--set", f"solutes.positions={tmp_path / 'x.npy'}"]) == 0
+    _, snapshots, _ = io.read_trajectory(tmp_path / "from")
+    np.testing.assert_array_equal(snapshots["solutes"][0], X)
+    assert load_config(tmp_path / "from" / io.CONFIG).run.start_from == str(tmp_path / "a")  # absolute
+    for name in ("series", "snapshots"):
+        a, b = io.read_trajectory(tmp_path / "from"), io.read_trajectory(tmp_path / "file")
+        for key in a[name == "snapshots"]:
+            np.testing.assert_array_equal(a[name == "snapshots"][key], b[name == "snapshots"][key], err_msg=key)
+    shutil.rmtree(tmp_path / "a")
+    assert main(["resume", "from", "--steps", "10", "--quiet"]) == 0
+    assert int(io.load_checkpoint(tmp_path / "from")["step"]) == 30
+
+
+@pytest.mark.parametrize("source, overrides, message", [
+    ("missing", [], "not a run folder (no config.toml)"),
+    ("run", ["solutes.count=4"], "its solutes.count = 5 differs from this run's 4"),
+    ("run", ["grid.L=70.0"], "its grid.L = 62.5 differs from this run's 70.0"),
+    ("batch", [], "a batch of 2 replicas; name one of its replica folders"),
+    ("no checkpoint", [], "no checkpoint that loads"),
+])
+def test_a_start_folder_that_does_not_fit_is_refused_before_anything_is_written(tmp_path, capsys, source, overrides,
+                                                                                 message):
+    folder = tmp_path / source
+    if source != "missing":
+        extra = ["--replicas", "2"] if source == "batch" else []
+        assert main(["run", str(TINY), "--out", str(folder), "--quiet", "--set", "time.steps=10", *extra]) == 0
+    if source == "no checkpoint":
+        for name in (io.CHECKPOINT, io.CHECKPOINT_PREVIOUS):
+            (folder / name).unlink(missing_ok=True)
+    capsys.readouterr()
+    argv = ["run", str(TINY), "--out", str(tmp_path / "new"), "--from", str(folder), "--quiet"]
+    assert main(argv + [arg for item in overrides for arg in ("--set", item)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sibm: error: run.start_from") and f"{str(folder)!r}: {message}" in err, err
+    assert err.count("\n") == 1, err
+    assert not (tmp_path / "new").exists()
+
+
 @pytest.mark.parametrize("argv, message", [
     (["theory", "--particles", "-5"], "--particles -5"),
     (["theory", "--particles", "100", "--sigma", "0"], "--sigma 0.0"),

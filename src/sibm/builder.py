@@ -6,13 +6,15 @@ and ``theory`` all read the physics from here, so nothing is derived twice.
 
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm.config import DEFAULT_VERTEX_DRAG, ConfigError, RunConfig, parse_config, read_positions
+from sibm import io
+from sibm.config import DEFAULT_VERTEX_DRAG, ConfigError, RunConfig, load_config, parse_config, read_positions
 from sibm.energy import ImmersedSystem, Term
 from sibm.fluid import equilibrium_velocity
 from sibm.grid import Grid
@@ -65,11 +67,14 @@ class Simulation:
     guards: tuple  # of sibm.run.Guard
 
     def initial_state(self) -> State:
+        """The state at step 0: the positions X0, or those of ``run.start_from``
+        (:func:`start_positions`); the fluid at rest or drawn from its equilibrium (``fluid.start``)."""
         u0 = None
         if self.config.fluid.start == "equilibrium" and self.config.fluid.thermal:
             u0 = equilibrium_velocity(self.stepper.coefficients, self.key_initial, self.fluid.grid,
                                       self.fluid.rho, self.fluid.kT)
-        return self.stepper.init(self.X0, u0)
+        X = self.X0 if self.config.run.start_from is None else start_positions(self.config)
+        return self.stepper.init(X, u0)
 
     @property
     def faces(self):
@@ -170,6 +175,38 @@ def with_step_defaults(config: RunConfig, stepper) -> RunConfig:
         return parse_config(data)
     except ConfigError as error:
         raise ConfigError(f"a default the step derived from the initial positions is out of range: {error}") from None
+
+
+START_KEYS = ("grid.L", "membrane.enabled", "membrane.subdivisions", "solutes.count")
+"""The keys a ``run.start_from`` folder must share with the run it starts: they fix which point is
+which (mesh vertices, then solutes) and the periodic box its positions live in."""
+
+
+def start_positions(cfg: RunConfig) -> np.ndarray:
+    """The positions in the newest checkpoint generation of the run folder ``run.start_from`` that
+    passes its checksum, after checking that folder's config.toml agrees with ``cfg`` on
+    :data:`START_KEYS`. Only the positions are taken: in the Gibbs distribution of the SIBM the
+    fluid velocity is independent of them, so a fluid drawn from its equilibrium completes an
+    equilibrium start (a Monte Carlo state, for instance)."""
+    folder = Path(cfg.run.start_from)
+    where = f"run.start_from = {str(folder)!r}"
+    if not (folder / io.CONFIG).is_file():
+        raise ConfigError(f"{where}: not a run folder (no {io.CONFIG})")
+    source = load_config(folder / io.CONFIG)
+    if source.run.replicas > 1:
+        raise ConfigError(f"{where}: a batch of {source.run.replicas} replicas; name one of its replica folders")
+    for name in START_KEYS:
+        section, key = name.split(".")
+        if section == "membrane" and not (cfg.membrane.enabled or source.membrane.enabled):
+            continue
+        ours, theirs = getattr(getattr(cfg, section), key), getattr(getattr(source, section), key)
+        if ours != theirs:
+            raise ConfigError(f"{where}: its {name} = {theirs!r} differs from this run's {ours!r}")
+    try:
+        X = io.load_checkpoint(folder)["X"]
+    except io.FolderError as error:
+        raise ConfigError(f"run.start_from: {error}") from None  # the error names the folder
+    return X
 
 
 def _replica_key(cfg: RunConfig):

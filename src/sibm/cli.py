@@ -29,6 +29,8 @@ def _run(args):
 
     overrides = list(args.set or []) + ([f"run.replicas={args.replicas}"] if args.replicas is not None else [])
     config = load_config(args.config, overrides)
+    if args.start_from is not None:  # a path on the command line is taken from the working folder
+        config.run.start_from = str(Path(args.start_from).resolve())
     out = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
     return EXIT_CODES[runfolder.start(config, out, quiet=args.quiet).value]
 
@@ -657,6 +659,8 @@ def parser():
     q = sub.add_parser("run", help="run a configuration into a run folder")
     common(q)
     q.add_argument("--out", help="run folder (default runs/<config name>)")
+    q.add_argument("--from", dest="start_from", metavar="FOLDER", help="start from the positions of this run folder's "
+                   "newest checkpoint, for instance a Monte Carlo run's (run.start_from)")
     q.add_argument("--replicas", type=int, metavar="K", help="K independent copies as one batched program "
                    "(sets run.replicas; one run folder each under --out, and ensemble.json)")
     q.set_defaults(func=_run)

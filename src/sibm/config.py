@@ -176,6 +176,10 @@ class ReplicaConfig(_Section):
     replica_index: Optional[Int64] = Field(None, ge=0, description="which copy of a batch this run is (written by sibm "
                                            "in each replica's config.toml): its key is fold_in(key(seed), index) and "
                                            "its initial solutes are drawn with default_rng([seed, index])")
+    start_from: Optional[str] = Field(None, description="a run folder whose newest checkpoint's positions (membrane "
+                                      "and solutes) are this run's initial positions (`sibm run --from FOLDER`); the "
+                                      "fluid starts as fluid.start says, the step defaults come from the config's "
+                                      "geometry; a relative path is taken from the config file's folder (docs/output.md)")
 
 
 class RunConfig(_Section):
@@ -354,10 +358,10 @@ def load_config(path, overrides=()) -> RunConfig:
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"config file {str(path)!r}: not valid TOML ({error})") from None
     config = parse_config(apply_overrides(data, overrides))
-    if config.solutes.positions is not None:
-        p = Path(config.solutes.positions)
-        if not p.is_absolute():
-            config.solutes.positions = str((path.parent / p).resolve())
+    for section, key in (("solutes", "positions"), ("run", "start_from")):  # paths from the config file's folder
+        name = getattr(getattr(config, section), key)
+        if name is not None and not Path(name).is_absolute():
+            setattr(getattr(config, section), key, str((path.parent / name).resolve()))
     return config
 
 

@@ -91,16 +91,16 @@ def start(config: RunConfig, folder: Path, quiet: bool = False) -> Outcome:
         sims = [build(c) for c in configs]  # every input check (files, positions, mesh) before anything is written
         _check_batchable(sims)
         texts = [to_toml(with_step_defaults(sim.config, sim.stepper)) for sim in sims]
+        states = [sim.initial_state() for sim in sims]  # and run.start_from's folder
         _new_folder(folder)
         locks.enter_context(io.FolderLock(folder))
         runs = []
-        for index, (sim, text) in enumerate(zip(sims, texts)):
+        for index, (sim, text, state) in enumerate(zip(sims, texts, states)):
             sub = folder if len(sims) == 1 else replica_folder(folder, index)
             if sub != folder:
                 _new_folder(sub)
                 locks.enter_context(io.FolderLock(sub))
             _write_config(sub, text)
-            state = sim.initial_state()
             progress = RunProgress(state, 0, 0, np.zeros(sim.fluid.grid.spectral_shape))
             io.save_checkpoint(sub, io.checkpoint_arrays(progress, text))
             io.create_trajectory(sub, sim.faces)
