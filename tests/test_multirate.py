@@ -196,6 +196,68 @@ def test_normal_slip_on_a_mesh_finer_than_the_kernel_takes_the_isotropic_substep
         assert n_normal < n_isotropic
 
 
+@pytest.mark.parametrize("radius, subgrid", [(6.0, True), (40.0, False)])
+@pytest.mark.parametrize("slip", ["isotropic", "normal"])
+def test_the_fluid_solve_is_the_default_for_normal_slip_and_on_a_mesh_finer_than_the_kernel(radius, subgrid, slip,
+                                                                                           tmp_path, capsys):
+    """multirate.fluid_solve unset: the fluid part is solved with normal slip, and with isotropic
+    slip on a mesh whose mean edge is below c (where the explicit part ran the 2562-vertex shear
+    energy hot, docs/stability.md); the config (its observers) and the step agree, a setting wins,
+    and `sibm check` names the reason on a fine mesh."""
+    from sibm.config import to_toml
+
+    data = {"grid": {"N": 16, "L": 200.0}, "time": {"scheme": "multirate", "steps": 10},
+            "membrane": {"enabled": True, "subdivisions": 1, "radius": radius, "kappa_s": 2.6e8,
+                         "kappa_b": 5e7, "slip": slip, "gamma": 5e6},
+            "multirate": {"slip_substeps": 2}}
+    config = parse_config(data)
+    assert config.mesh_finer_than_kernel is subgrid
+    expected = slip == "normal" or subgrid
+    sim = build(config)
+    assert config.solves is expected and sim.stepper.fluid_solve is expected
+    assert ("solver_iterations" in [o.name for o in sim.observers]) is expected
+    if slip == "isotropic":
+        path = tmp_path / "isotropic.toml"
+        path.write_text(to_toml(config))
+        main(["check", str(path), "--probe-steps", "0"])
+        assert ("the fluid part is solved, the default here" in capsys.readouterr().out) is subgrid
+    for setting in (True, False):
+        data["multirate"]["fluid_solve"] = setting
+        assert build(parse_config(data)).stepper.fluid_solve is setting
+
+
+def test_a_folder_from_before_fluid_solve_was_recorded_resumes_with_the_fluid_part_it_started_with(tmp_path):
+    """A run folder whose config.toml leaves multirate.fluid_solve unset (written before the key
+    was recorded, when the default on a fine isotropic mesh was the explicit part) resumes with
+    the explicit part, as its trajectory without solver series says, and records the key; a new
+    run records the default it took."""
+    from sibm import io
+    from sibm.config import to_toml
+
+    data = {"grid": {"N": 16, "L": 200.0}, "time": {"scheme": "multirate", "dt": 0.01, "steps": 4},
+            "fluid": {"thermal": False},
+            "membrane": {"enabled": True, "subdivisions": 1, "radius": 6.0, "slip": "isotropic"},
+            "multirate": {"slip_substeps": 2, "fluid_solve": False},
+            "output": {"every": 1, "snapshot_every": 2, "checkpoint_every": 2}}
+    config = tmp_path / "old.toml"
+    config.write_text(to_toml(parse_config(data)))
+    folder = tmp_path / "old"
+    assert main(["run", str(config), "--out", str(folder), "--quiet", "--set", "time.steps=2"]) == 0
+    unset = (folder / "config.toml").read_text().replace("fluid_solve = false", "# fluid_solve = (not set)")
+    assert unset != (folder / "config.toml").read_text()
+    (folder / "config.toml").write_text(unset)
+    ck = io.load_checkpoint(folder)
+    io.save_checkpoint(folder, dict(ck, config=np.asarray(unset)))
+    assert parse_config({k: v for k, v in data.items() if k != "multirate"} | {"multirate": {"slip_substeps": 2}}).solves
+    assert main(["resume", str(folder), "--quiet", "--steps", "2"]) == 0
+    assert "solver_iterations" not in io.series_names(folder)
+    assert load_config(folder / "config.toml").multirate.fluid_solve is False
+    del data["multirate"]["fluid_solve"]
+    config.write_text(to_toml(parse_config(data)))
+    assert main(["run", str(config), "--out", str(tmp_path / "new"), "--quiet"]) == 0
+    assert load_config(tmp_path / "new" / "config.toml").multirate.fluid_solve is True
+
+
 def vesicle_with_solutes_at_the_wall(scheme: str):
     """A 642-vertex vesicle (R = 60 nm, N = 32, L = 200 nm) with 20 solutes placed one c inside
     random vertices, where Θ acts: (config, simulation, positions)."""

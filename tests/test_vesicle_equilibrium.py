@@ -70,6 +70,34 @@ def test_small_vesicle_samples_the_monte_carlo_equilibrium_with_the_multirate_st
     _assert_same_equilibrium(dynamic, small_reference)
 
 
+def test_the_multirate_slip_substeps_alone_sample_the_monte_carlo_equilibrium(small_reference):
+    """examples/multirate_slip_alone.py: the same step's 20 slip substeps per ns without the fluid,
+    2000 ns from the icosphere (the first 200 dropped): the shear and bending energies, the fast
+    series this diagnostic is for, within 3 SE of the Monte Carlo reference (measured with seeds 3
+    and 4: shear z = +0.8, +1.4; bending z = −0.9, −1.4; 11–17 s each). σA, which follows the slowly
+    relaxing volume, came out at z = +1.9 and −2.4, an SE too small for a test of this length. The
+    diagnostic splits a bias of the whole step into the substeps' part and the fluid's
+    (docs/stability.md)."""
+    import importlib.util
+    from pathlib import Path
+
+    from sibm.builder import build
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "multirate_slip_alone.py"
+    spec = importlib.util.spec_from_file_location("multirate_slip_alone", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    data = {section: dict(values) for section, values in SMALL.items()}
+    data["time"].update(scheme="multirate", dt=1.0, slip_noise="independent")
+    sim = build(parse_config(data))
+    records, n = example.slip_alone(sim, sim.X0, 2000, seed=3)
+    assert n == sim.stepper.slip_substeps == 20
+    names = [term.name for term in sim.system.terms]
+    for name in ("tension", "shear", "bending"):
+        c = compare(records[200:, names.index(name)], small_reference[f"energy_{name}"] / sim.fluid.kT)
+        assert abs(c.z) < 3 and c.ks.p_value > 0.01, (name, c)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("correction, sigma", [(True, 10680.0), (False, 47170.0)], ids=["corrected", "literal"])
 def test_small_vesicle_samples_the_monte_carlo_equilibrium_long(tmp_path, correction, sigma):

@@ -156,10 +156,12 @@ def build(config: RunConfig) -> Simulation:
     return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system), guards)
 
 
-STEP_DEFAULT_KEYS = {"multirate": ("slip_substeps",), "implicit": ("slip_substeps",),
+STEP_DEFAULT_KEYS = {"multirate": ("slip_substeps", "fluid_solve"), "implicit": ("slip_substeps",),
                      "mc": ("step_size", "solute_step_size", "dilation_step")}
 """Per ``time.scheme``, the keys of its config section whose defaults the step derives from the
-initial positions (an eigenvalue of the Hessian, the mesh's edge lengths): :func:`with_step_defaults`."""
+initial positions (an eigenvalue of the Hessian, the mesh's edge lengths): :func:`with_step_defaults`.
+A folder written before multirate.fluid_solve was recorded resumes with the fluid part it
+started with (``sibm.runfolder``)."""
 
 
 def with_step_defaults(config: RunConfig, stepper) -> RunConfig:

@@ -321,6 +321,11 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
                       + (": FEWER, expect hot in-plane modes" if st.slip_substeps < rule else ""))
         print(f"multirate: normal slip on a mesh finer than the kernel (mean edge < c = {st.fluid.kernel_width:g} nm): "
               f"the in-plane modes move through the tilted normals, and few substeps heat them (docs/multirate.md); {chosen}")
+    elif mesh_finer_than_kernel(st.system, sim.X0, st.fluid.kernel_width):
+        how = ("solved, the default here" if cfg.multirate.fluid_solve is None else "solved" if st.fluid_solve
+               else "EXPLICIT (multirate.fluid_solve = false): expect a hot shear energy")
+        print(f"multirate: a mesh finer than the kernel (mean edge < c = {st.fluid.kernel_width:g} nm): the fluid part "
+              f"is {how} (docs/stability.md)")
 
     def rate(where, X):
         a = delta * fastest_slip_rate(st.system, X)

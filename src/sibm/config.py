@@ -157,8 +157,9 @@ class MultirateConfig(_Section):
     fluid_solve: Optional[bool] = Field(None, description="the fluid part of the step with the midpoint force of the "
                                         "linearized energy, solved by GMRES to implicit.tolerance in at most "
                                         "implicit.max_iterations iterations (docs/multirate.md); default: true for "
-                                        "membrane.slip = 'normal' (only the fluid moves the stiff in-plane modes), false "
-                                        "otherwise")
+                                        "membrane.slip = 'normal' (only the fluid moves the stiff in-plane modes) and for "
+                                        "a membrane whose mean edge is below the kernel width c (where the explicit fluid "
+                                        "part biased the shear energy, docs/stability.md), false otherwise")
 
 
 class OutputConfig(_Section):
@@ -200,11 +201,24 @@ class RunConfig(_Section):
     @property
     def solves(self) -> bool:
         """The step solves linear systems (its state carries solver statistics): time.scheme =
-        'implicit', or 'multirate' with multirate.fluid_solve (its default: normal slip)."""
+        'implicit', or 'multirate' with multirate.fluid_solve (its default: normal slip, or a
+        membrane mesh finer than the kernel, :attr:`mesh_finer_than_kernel`)."""
         if self.time.scheme == "multirate":
-            fluid_solve = self.multirate.fluid_solve
-            return self.membrane.enabled and self.membrane.slip == "normal" if fluid_solve is None else fluid_solve
+            if self.multirate.fluid_solve is not None:
+                return self.multirate.fluid_solve
+            return self.membrane.enabled and (self.membrane.slip == "normal" or self.mesh_finer_than_kernel)
         return self.time.scheme == "implicit"
+
+    @property
+    def mesh_finer_than_kernel(self) -> bool:
+        """The membrane's icosphere (its initial shape) has a mean edge shorter than the kernel
+        width c (sibm.mesh.finer_than; docs/multirate.md)."""
+        from sibm.mesh import finer_than, icosphere  # JAX, only where a membrane asks
+
+        if not self.membrane.enabled:
+            return False
+        V, mesh = icosphere(self.membrane.subdivisions)
+        return finer_than(self.membrane.radius * V, mesh, self.c)
 
     @property
     def h(self) -> float:
@@ -440,7 +454,7 @@ _PARAMETERS_INTRO = """# Configuration parameters
 A run is described by a TOML file; every key is optional and the defaults are Table 2's values where
 the paper gives one. Units are the paper's: nm, ns, amu, K. `sibm run` writes the fully resolved
 configuration (every default, the kernel width resolved to its value, and the step's defaults
-derived from the initial positions: `multirate.slip_substeps` or `implicit.slip_substeps` of those
+derived from the initial positions: `multirate.slip_substeps` and `multirate.fluid_solve`, or `implicit.slip_substeps` of those
 schemes, `mc.step_size`, `mc.solute_step_size` and `mc.dilation_step` of Monte Carlo) to
 `RUN/config.toml`, which reruns to the identical result; `sibm resume` takes the step from there. Override any key on the command line with
 `--set section.key=value` (values parsed as TOML; strings may be bare).

@@ -30,7 +30,7 @@ from sibm.energy import ImmersedSystem
 from sibm.fluid import FluidCoefficients, draw_noise, fluid_coefficients, fluid_step, force_response
 from sibm.grid import Grid, to_physical, to_spectral
 from sibm.krylov import gmres
-from sibm.mesh import edge_lengths
+from sibm.mesh import edge_lengths, finer_than
 
 
 class SolverStats(NamedTuple):
@@ -343,9 +343,7 @@ def mesh_finer_than_kernel(system: ImmersedSystem, X, kernel_width: float) -> bo
     barely moves the mesh-scale in-plane modes (the kernel averages over them), so with normal
     slip they move through the tilted normals, where the slip substeps bias them
     (:func:`multirate_slip_substeps`)."""
-    if not system.n_membrane:
-        return False
-    return bool(edge_lengths(jnp.asarray(X), system.mesh).mean() < kernel_width)
+    return bool(system.n_membrane) and finer_than(X, system.mesh, kernel_width)
 
 
 def multirate_slip_substeps(system: ImmersedSystem, X, dt: float, kernel_width: float) -> int:
@@ -387,7 +385,9 @@ class MultirateStepper(FluidSolveStepper):
     𝒩_n of step n is 𝒩_0 of step n + 1 (:meth:`draw_keys`). Every substep takes the energy at the
     step's start time t (as the implicit step's substeps do), and Θ over the solutes' neighbour
     lists built at the step's start (exact, docs/solutes.md). The fluid solve is the default for
-    normal slip, whose in-plane modes only the fluid moves; without it, the explicit (3.58)–(3.60)."""
+    normal slip, whose in-plane modes only the fluid moves, and on a mesh finer than the kernel,
+    where the explicit part ran the shear energy 0.7 % hot with isotropic slip (docs/stability.md);
+    without it, the explicit (3.58)–(3.60)."""
 
     scheme: ClassVar[str] = "multirate"
     slip_substeps: int = _static(default=2)
@@ -397,7 +397,8 @@ class MultirateStepper(FluidSolveStepper):
     def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, slip_substeps: Optional[int] = None, X=None,
                fluid_solve: Optional[bool] = None, tolerance: float = TOLERANCE, max_iterations: int = MAX_ITERATIONS):
         """The step at Δt = ``dt``; without ``slip_substeps``, :func:`multirate_slip_substeps` at
-        ``X`` (required then); ``fluid_solve`` by default for normal slip only."""
+        ``X`` (required then); ``fluid_solve`` by default for normal slip, and for a mesh finer
+        than the kernel at ``X`` (:func:`mesh_finer_than_kernel`; as ``RunConfig.solves``)."""
         if slip_substeps is None:
             if X is None:
                 raise ValueError("MultirateStepper.create: give slip_substeps, or X for the automatic number")
@@ -408,15 +409,17 @@ class MultirateStepper(FluidSolveStepper):
         explicit = ExplicitStepper.create(fluid, system, dt)
         return cls(fluid, explicit.dt, explicit.coefficients, system, tolerance=float(tolerance),
                    max_iterations=int(max_iterations), slip_substeps=int(slip_substeps),
-                   fluid_solve=system.slip == "normal" if fluid_solve is None else bool(fluid_solve))
+                   fluid_solve=bool(fluid_solve) if fluid_solve is not None else (
+                       system.slip == "normal" or (X is not None and mesh_finer_than_kernel(system, X, fluid.kernel_width))))
 
     def init(self, X, u_hat=None) -> State:
         return super().init(X, u_hat) if self.fluid_solve else ExplicitStepper.init(self, X, u_hat)
 
-    def _slip_substeps(self, system, X, xi, keys, t, delta):
-        """Explicit slip substeps with averaged noise, one per key (the key of the next draw), the
-        forces of ``system`` (this step's, with its neighbour lists); returns (X, the last draw,
-        the sum of the forces)."""
+    def subcycle_slip(self, system, X, xi, keys, t, delta):
+        """Explicit slip substeps of δt = ``delta`` with averaged noise, one per key (the key of the
+        next draw), from X with the pending draw ``xi``, the forces of ``system`` (this step's, with
+        its neighbour lists); returns (X, the last draw, the sum of the forces). Alone, without
+        the fluid, they sample exp(−Ẽ/k_BT) with isotropic slip (examples/multirate_slip_alone.py)."""
         def substep(carry, key):
             X, xi, F_sum = carry
             F = system.forces(X, t)
@@ -445,7 +448,7 @@ class MultirateStepper(FluidSolveStepper):
         draws = self.draw_keys(key, next_key)
         xi = jax.random.normal(draws[0], state.X.shape)
         system = self.system.with_neighbour_lists(state.X)  # built once, for the step's substeps
-        X, xi, F_sum = self._slip_substeps(system, state.X, xi, draws[1: n // 2 + 1], t, delta)
+        X, xi, F_sum = self.subcycle_slip(system, state.X, xi, draws[1: n // 2 + 1], t, delta)
         stencil = make_stencil(X, self.fluid.grid, self.fluid.kernel_width)
         solver = None
         if self.fluid_solve:  # the midpoint solve linearizes at X_{n/2}, so its force is F(X_{n/2})
@@ -454,7 +457,7 @@ class MultirateStepper(FluidSolveStepper):
             solver = self.solver_stats(state, info.iterations, info.residual)
         else:
             u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F_sum / (n // 2), stencil)
-        X, _, _ = self._slip_substeps(system, X + dX_fluid, xi, draws[n // 2 + 1:], t, delta)
+        X, _, _ = self.subcycle_slip(system, X + dX_fluid, xi, draws[n // 2 + 1:], t, delta)
         return State(u_next, X, state.step + 1, solver)
 
 

@@ -104,6 +104,12 @@ def trajectory_lengths(folder: Path):
     return series, snapshots
 
 
+def series_names(folder: Path) -> set:
+    """The names of the time series in a run folder's trajectory.h5."""
+    with h5py.File(Path(folder) / TRAJECTORY, "r") as f:
+        return set(f["series"])
+
+
 def read_series(folder: Path) -> dict:
     """The time series of a run folder's trajectory as a dict of NumPy arrays (no snapshots)."""
     with h5py.File(Path(folder) / TRAJECTORY, "r") as f:

@@ -165,6 +165,12 @@ def edge_lengths(X, mesh: Mesh):
     return jnp.linalg.norm(X[mesh.edges[:, 1]] - X[mesh.edges[:, 0]], axis=-1)
 
 
+def finer_than(X, mesh: Mesh, length: float) -> bool:
+    """Whether the mesh's mean edge at X is shorter than ``length`` (the kernel width c: there the
+    fluid barely moves the mesh-scale in-plane modes, docs/multirate.md)."""
+    return bool(edge_lengths(X, mesh).mean() < length)
+
+
 class MeshQuality(NamedTuple):
     smallest_angle_deg: float
     edge_length_ratio: float  # longest / shortest edge

@@ -175,7 +175,12 @@ def _continue(folder: Path, more_steps: Optional[int], batch: Optional[RunConfig
                         f"{folder.name}/{io.CONFIG}'s")
         config = batch
     ck = io.load_checkpoint(folder, report=_report)
-    _check_same_run(tomllib.loads(to_toml(config)), _resolved(str(ck["config"]), folder), folder)
+    stored = _resolved(str(ck["config"]), folder)
+    if config.time.scheme == "multirate" and config.multirate.fluid_solve is None and int(ck["n_records"]):
+        config = _fluid_solve_as_started(config, folder)
+        if stored["multirate"].get("fluid_solve") is None:
+            stored["multirate"]["fluid_solve"] = config.multirate.fluid_solve
+    _check_same_run(tomllib.loads(to_toml(config)), stored, folder)
     step = int(ck["step"])
     if more_steps is not None:
         data = config.model_dump()
@@ -190,6 +195,16 @@ def _continue(folder: Path, more_steps: Optional[int], batch: Optional[RunConfig
     if n_records:
         _check_trajectory(folder, n_records, n_snapshots)
     return _Run(sim, folder, RunProgress(state, n_records, n_snapshots, ck["modal_sum"]), to_toml(config))
+
+
+def _fluid_solve_as_started(config, folder: Path):
+    """``config`` with multirate.fluid_solve as the run in ``folder`` started: solved if and only
+    if its trajectory records the solver's iterations. For a folder written before the key was
+    recorded in config.toml (2026-12-20, when its default grew to meshes finer than the kernel),
+    so that it goes on with its own step."""
+    data = config.model_dump()
+    data["multirate"]["fluid_solve"] = "solver_iterations" in io.series_names(folder)
+    return parse_config(data)
 
 
 def _make_ready(run: _Run):
