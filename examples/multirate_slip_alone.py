@@ -2,11 +2,12 @@
 
 The multirate step (docs/multirate.md) moves the points by n explicit slip substeps per step
 with averaged noise, and by the fluid once in the middle. Take the fluid out and the substeps
-are overdamped Langevin dynamics with the constant isotropic mobility 1/γ, whose stationary law
-is exp(−Ẽ/k_BT) when δt → 0; this script measures how far from it they are at the run's δt =
-Δt/n on the run's own energy, so that a bias of the whole step can be split into the substeps'
-part and the fluid's (docs/stability.md, "At 2562 vertices"). Isotropic slip only: normal slip
-alone does not move the in-plane modes.
+are overdamped Langevin dynamics with the slip mobility, 1/γ or n nᵀ/γ, whose stationary law is
+exp(−Ẽ/k_BT) when δt → 0; this script measures how far from it they are at the run's δt = Δt/n
+on the run's own energy, so that a bias of the whole step can be split into the substeps' part
+and the fluid's (docs/stability.md, "At 2562 vertices"). With normal slip the in-plane modes move
+only as the normals tilt, slowly: start from an equilibrium state (``--from``) and read a drift
+away from the reference, not a relaxed mean.
 
     python examples/multirate_slip_alone.py CONFIG [--from FOLDER] [--set KEY=VALUE ...]
         [--substeps N] [--ns T] [--seed S] [--reference MC_FOLDER [--reference-after T0]]
@@ -75,9 +76,6 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         cfg = load_config(args.config, args.overrides + ["time.scheme=multirate"])
-        if cfg.membrane.enabled and cfg.membrane.slip != "isotropic":
-            raise ConfigError("membrane.slip = 'normal': the slip alone does not move the in-plane modes; "
-                              "this measures isotropic slip only")
         if args.start_from is not None:
             cfg.run.start_from = str(Path(args.start_from).resolve())  # as `sibm run --from`
         sim = build(cfg)

@@ -14,6 +14,7 @@ import pytest
 from sibm.builder import build
 from sibm.cli import EXIT_UNSTABLE, main
 from sibm.config import load_config, parse_config
+from sibm.coupling import make_stencil
 from sibm.grid import in_K, unique_mode_mask
 from sibm.integrator import SLIP_RATE_STEP, MultirateStepper, advance
 from sibm.mesh import vertex_normals
@@ -88,6 +89,8 @@ def test_bad_multirate_settings_are_refused_by_name():
         parse_config({"time": {"scheme": "multirate"}, "multirate": {"slip_substeps": 3}})
     with pytest.raises(ValueError, match="time.slip_noise = 'averaged'"):
         parse_config({"time": {"scheme": "multirate", "slip_noise": "averaged"}})
+    with pytest.raises(ValueError, match="multirate.fluid_corrections = 2: corrects the fluid solve"):
+        parse_config({"time": {"scheme": "multirate"}, "multirate": {"fluid_corrections": 2, "fluid_solve": False}})
     sim = build(_stiff_dimers("multirate"))
     with pytest.raises(ValueError, match="slip_substeps"):
         MultirateStepper.create(sim.fluid, sim.system, 1.0)  # neither a number nor X
@@ -290,3 +293,62 @@ def test_neighbour_lists_leave_the_multirate_step_unchanged():
     lists = system.with_neighbour_lists(state.X).term("interaction").params["neighbours"]
     points = system.split(runs[0].X)
     assert bool(neighbour_lists_hold(lists, points.membrane, points.solutes, config.c, config.grid.L))
+
+
+def _trapezoidal_residuals(config, X, corrections=(0, 1, 2, 3)):
+    """‖ΔX − b − ½ Δt M_f (F(X + ΔX) − F(X))‖/‖b‖ of the fluid solve at X after each number of
+    simplified Newton corrections, and the displacements."""
+    sim = build(config)
+    stepper, state = sim.stepper, sim.stepper.init(X)
+    stencil = make_stencil(X, stepper.fluid.grid, stepper.fluid.kernel_width)
+    F, minus_hessian = stepper.linearized_forces(X, 0.0)
+    displaced = lambda dX: stepper.system.forces(X + dX, 0.0)  # noqa: E731
+    key = jax.random.key(2)
+    _, b = stepper.fluid_update(state.u_hat, key, F, stencil)
+    mobility = stepper.fluid_mobility(stencil)
+    residuals, moves = [], []
+    for k in corrections:
+        _, dX, info = replace(stepper, fluid_corrections=k).midpoint_fluid_update(
+            state.u_hat, key, F, minus_hessian, stencil, displaced)
+        assert float(info.residual) <= stepper.tolerance
+        residuals.append(float(jnp.linalg.norm(dX - b - mobility(0.5 * (displaced(dX) - F))) / jnp.linalg.norm(b)))
+        moves.append(dX)
+    return residuals, moves
+
+
+def test_the_fluid_corrections_solve_the_trapezoidal_rule():
+    """multirate.fluid_corrections: the midpoint solve is the linearization of the trapezoidal rule
+    ΔX = b + ½ Δt M_f (F(X + ΔX) − F(X)). On a stiff rough membrane each simplified Newton
+    correction cuts its residual about tenfold (from 2e-2); for a quadratic energy (zero-rest-length springs)
+    the solve already is the rule and the corrections leave ΔX as it is."""
+    config = parse_config({"grid": {"N": 16, "L": 125.0}, "time": {"scheme": "multirate", "steps": 1},
+                           "membrane": {"enabled": True, "subdivisions": 2, "radius": 25.0, "kappa_b": 5.17e7,
+                                        "kappa_s": 2.5871e8, "gamma": 5e6, "slip": "normal"},
+                           "multirate": {"slip_substeps": 2}})
+    sim = build(config)
+    X = sim.X0 + 0.3 * jax.random.normal(jax.random.key(1), sim.X0.shape)  # a rough membrane, edge ≈ 7 nm
+    residuals, _ = _trapezoidal_residuals(config, X)
+    assert residuals[0] > 1e-3, residuals  # the linear solve leaves a residual the corrections can cut
+    for before, after in zip(residuals, residuals[1:]):  # measured: ×0.094, ×0.062, ×0.098
+        assert after < 0.2 * before, residuals
+    dimers = _stiff_dimers("multirate").model_copy(update={"multirate": parse_config(
+        {"multirate": {"slip_substeps": 2, "fluid_solve": True}}).multirate})
+    X = build(dimers).X0
+    residuals, moves = _trapezoidal_residuals(dimers, X, corrections=(0, 2))
+    assert residuals[0] < 1e-5, residuals
+    np.testing.assert_allclose(moves[1], moves[0], rtol=0, atol=1e-5 * float(jnp.abs(moves[0]).max()))
+
+
+def test_in_one_dimension_the_linearized_solve_is_biased_for_an_anharmonic_energy_and_the_trapezoidal_rule_is_not():
+    """examples/fluid_solve_anharmonic.py at a = Δt E''(0) = 1, E = x²/2 + 0.05 x⁴/4: the midpoint
+    solve's ⟨E⟩ is 4 % above the Gibbs value (docs/multirate.md), three corrections bring it within
+    3 SE of it."""
+    path = Path(__file__).resolve().parents[1] / "examples" / "fluid_solve_anharmonic.py"
+    spec = importlib.util.spec_from_file_location("fluid_solve_anharmonic", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    exact = module.gibbs_mean_energy(0.05)
+    linear = module.mean_energy(0.05, 1.0, 0, walkers=2000, steps=800)
+    corrected = module.mean_energy(0.05, 1.0, 3, walkers=2000, steps=800)
+    assert linear[0] - exact > 0.03 * exact and linear[1] < 0.002 * exact, (linear, exact)
+    assert abs(corrected[0] - exact) < 3 * corrected[1], (corrected, exact)

@@ -146,7 +146,8 @@ def build(config: RunConfig) -> Simulation:
                        restriction=tuple(guard.failed for guard in guards))
     if cfg.time.scheme == "multirate":
         options = dict(slip_substeps=cfg.multirate.slip_substeps, X=X0, fluid_solve=cfg.solves,
-                       tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations)
+                       tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
+                       fluid_corrections=cfg.multirate.fluid_corrections)
     if cfg.time.scheme == "implicit":
         options = dict(tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
                        slip_substeps=cfg.implicit.slip_substeps, divergence_correction=cfg.implicit.divergence_correction,

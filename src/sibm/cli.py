@@ -309,8 +309,10 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
     st, cfg = sim.stepper, sim.config
     delta = st.dt / st.slip_substeps
     explicit = estimate_stability(make_stepper(st.fluid, st.system, st.dt, "explicit"), sim.X0)
-    fluid = (f"the fluid with the midpoint solve (GMRES to {st.tolerance:g} in at most {st.max_iterations} iterations)"
-             if st.fluid_solve else "the explicit fluid")
+    corrections = (f", {st.fluid_corrections} Newton correction{'s' if st.fluid_corrections > 1 else ''} towards the "
+                   f"trapezoidal rule" if st.fluid_corrections else "")
+    fluid = (f"the fluid with the midpoint solve (GMRES to {st.tolerance:g} in at most {st.max_iterations} iterations"
+             f"{corrections})" if st.fluid_solve else "the explicit fluid")
     print(f"multirate: {fluid} over dt = {st.dt:g} ns and {st.slip_substeps} slip substeps of {delta:g} ns; "
           f"the explicit step would need: {_rate_limit(explicit)}")
     if st.system.slip == "normal" and mesh_finer_than_kernel(st.system, sim.X0, st.fluid.kernel_width):

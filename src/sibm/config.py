@@ -160,6 +160,12 @@ class MultirateConfig(_Section):
                                         "membrane.slip = 'normal' (only the fluid moves the stiff in-plane modes) and for "
                                         "a membrane whose mean edge is below the kernel width c (where the explicit fluid "
                                         "part biased the shear energy, docs/stability.md), false otherwise")
+    fluid_corrections: Int64 = Field(0, ge=0, le=20, description="simplified Newton corrections of the fluid solve "
+                                     "towards the trapezoidal rule ΔX = b + ½ Δt M_f (F(X + ΔX) − F(X)), of which "
+                                     "the midpoint solve is the linearization; each costs one GMRES solve to 1e-2; "
+                                     "experimental: on the stiff 2562-vertex vesicle two changed the shear energy by "
+                                     "−0.5 k_BT, far less than its normal-slip bias (docs/multirate.md); needs "
+                                     "multirate.fluid_solve")
 
 
 class OutputConfig(_Section):
@@ -276,6 +282,11 @@ class RunConfig(_Section):
         substeps = self.multirate.slip_substeps
         if substeps is not None and substeps % 2:
             raise ValueError(f"multirate.slip_substeps = {substeps}: must be even (the fluid acts at the middle substep)")
+        corrections = self.multirate.fluid_corrections
+        if corrections and self.time.scheme == "multirate" and not self.solves:
+            raise ValueError(f"multirate.fluid_corrections = {corrections}: corrects the fluid solve, which this run "
+                             f"does not take (multirate.fluid_solve = false, or unset with isotropic slip on a mesh "
+                             f"no finer than the kernel)")
         if self.membrane.gamma is not None and self.membrane.permeability is not None:
             raise ValueError(f"membrane.gamma = {self.membrane.gamma:g} and membrane.permeability = "
                              f"{self.membrane.permeability:g}: give one of the two")

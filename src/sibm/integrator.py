@@ -29,7 +29,7 @@ from sibm.coupling import interpolate, make_stencil, spread
 from sibm.energy import ImmersedSystem
 from sibm.fluid import FluidCoefficients, draw_noise, fluid_coefficients, fluid_step, force_response
 from sibm.grid import Grid, to_physical, to_spectral
-from sibm.krylov import gmres
+from sibm.krylov import SolverInfo, gmres
 from sibm.mesh import edge_lengths, finer_than
 
 
@@ -184,6 +184,12 @@ def automatic_slip_substeps(system: ImmersedSystem, X, kT: float, dt: float, ker
     return max([1] + [int(np.ceil(x)) for x in needed])
 
 
+CORRECTION_FORCING = 1e-2
+"""Relative residual of the GMRES solve in each Newton correction of the fluid solve: on the
+2562-vertex stiff vesicle at a Monte Carlo state it took 5 iterations per correction (15 at 1e-6)
+and cut the trapezoidal residual as far, 1.8e-2 → 8.9e-4 → 5.4e-5 → 3.0e-6 (docs/multirate.md)."""
+
+
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class FluidSolveStepper(ExplicitStepper):
@@ -198,6 +204,7 @@ class FluidSolveStepper(ExplicitStepper):
 
     tolerance: float = _static(default=TOLERANCE)
     max_iterations: int = _static(default=MAX_ITERATIONS)
+    fluid_corrections: int = _static(default=0)
 
     @staticmethod
     def check_solver(tolerance, max_iterations):
@@ -226,17 +233,35 @@ class FluidSolveStepper(ExplicitStepper):
         """(F(X), v ↦ −H(X) v) with H the Hessian of Ẽ at time t."""
         return jax.linearize(lambda Y: self.system.forces(Y, t), X)
 
-    def _solve(self, mobility, minus_hessian, b):
-        """ΔX of (I + ½ mobility H) ΔX = b (``mobility`` already times the (sub)step)."""
-        return gmres(lambda v: v - 0.5 * mobility(minus_hessian(v)), b, self.tolerance, self.max_iterations)
+    def _solve(self, mobility, minus_hessian, b, tolerance=None):
+        """ΔX of (I + ½ mobility H) ΔX = b (``mobility`` already times the (sub)step), to the
+        relative residual ``tolerance`` (default the step's)."""
+        return gmres(lambda v: v - 0.5 * mobility(minus_hessian(v)), b,
+                     self.tolerance if tolerance is None else tolerance, self.max_iterations)
 
-    def midpoint_fluid_update(self, u_hat, key, F, minus_hessian, stencil):
-        """(û^{n+1}, ΔX, the solve's info) of the fluid channel above, with the forces ``F`` and
-        the Hessian product ``minus_hessian`` (v ↦ −Hv)."""
-        u_next, dX_fluid = self.fluid_update(u_hat, key, F, stencil)
-        dX, info = self._solve(self.fluid_mobility(stencil), minus_hessian, dX_fluid)
-        du, _ = self.point_force_response(stencil, 0.5 * minus_hessian(dX))  # of F* − F
-        return u_next + du, dX, info
+    def midpoint_fluid_update(self, u_hat, key, F, minus_hessian, stencil, displaced_forces=None):
+        """(û^{n+1}, ΔX, the solves' info) of the fluid channel above, with the forces ``F`` and
+        the Hessian product ``minus_hessian`` (v ↦ −Hv). With ``fluid_corrections`` = k > 0 and
+        ``displaced_forces`` (ΔX ↦ F(X + ΔX)), k simplified Newton corrections take ΔX on towards
+        the trapezoidal rule ΔX = b + ½ Δt M_f (F(X + ΔX) − F(X)), of which the solve above is the
+        linearization, and the fluid takes F* = ½(F(X) + F(X + ΔX)) (docs/multirate.md). Each
+        correction solves to :data:`CORRECTION_FORCING` (inexact Newton); its residual counts
+        against ``tolerance`` scaled by tolerance/forcing."""
+        u_next, b = self.fluid_update(u_hat, key, F, stencil)
+        mobility = self.fluid_mobility(stencil)
+        dX, info = self._solve(mobility, minus_hessian, b)
+        change = 0.5 * minus_hessian(dX)  # F* − F
+        iterations, worst = info.iterations, info.residual
+        for _ in range(self.fluid_corrections):
+            change = 0.5 * (displaced_forces(dX) - F)
+            delta, info = self._solve(mobility, minus_hessian, dX - b - mobility(change), CORRECTION_FORCING)
+            dX = dX - delta
+            iterations = iterations + info.iterations
+            worst = jnp.maximum(worst, info.residual * (self.tolerance / CORRECTION_FORCING))
+        if self.fluid_corrections:
+            change = 0.5 * (displaced_forces(dX) - F)
+        du, _ = self.point_force_response(stencil, change)
+        return u_next + du, dX, SolverInfo(iterations, worst)
 
     def solver_stats(self, state: State, iterations, residual) -> SolverStats:
         """The step's :class:`SolverStats`, its failures counted on from ``state``'s."""
@@ -284,6 +309,7 @@ class ImplicitStepper(FluidSolveStepper):
         explicit = ExplicitStepper.create(fluid, system, dt)
         return cls(fluid, explicit.dt, explicit.coefficients, system, tolerance=float(tolerance),
                    max_iterations=int(max_iterations), slip_substeps=int(slip_substeps),
+                   fluid_corrections=int(fluid_corrections),
                    divergence_correction=bool(divergence_correction))
 
     def slip_divergence(self, X, t, key, delta):
@@ -378,7 +404,8 @@ class MultirateStepper(FluidSolveStepper):
     With ``fluid_solve`` the fluid part is the midpoint solve of :class:`FluidSolveStepper` with
     F(X_{n/2}) and H(X_{n/2}), the force and Hessian at one point: in a linear model that keeps
     the Gibbs variances to 1e-4 at every Δt tried, where the mean force F̄ biased the modes only
-    the fluid moves by up to −8 % (docs/multirate.md, "The whole step, linear case"). The explicit fluid part keeps F̄,
+    the fluid moves by up to −8 % (docs/multirate.md, "The whole step, linear case"); with
+    ``fluid_corrections`` it is taken on towards the trapezoidal rule. The explicit fluid part keeps F̄,
     which averages the stiff slip modes' fluctuating force that it cannot damp.
 
     The slip noise is averaged over consecutive draws (Leimkuhler–Matthews), chained across steps:
@@ -395,7 +422,8 @@ class MultirateStepper(FluidSolveStepper):
 
     @classmethod
     def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, slip_substeps: Optional[int] = None, X=None,
-               fluid_solve: Optional[bool] = None, tolerance: float = TOLERANCE, max_iterations: int = MAX_ITERATIONS):
+               fluid_solve: Optional[bool] = None, tolerance: float = TOLERANCE, max_iterations: int = MAX_ITERATIONS,
+               fluid_corrections: int = 0):
         """The step at Δt = ``dt``; without ``slip_substeps``, :func:`multirate_slip_substeps` at
         ``X`` (required then); ``fluid_solve`` by default for normal slip, and for a mesh finer
         than the kernel at ``X`` (:func:`mesh_finer_than_kernel`; as ``RunConfig.solves``)."""
@@ -409,6 +437,7 @@ class MultirateStepper(FluidSolveStepper):
         explicit = ExplicitStepper.create(fluid, system, dt)
         return cls(fluid, explicit.dt, explicit.coefficients, system, tolerance=float(tolerance),
                    max_iterations=int(max_iterations), slip_substeps=int(slip_substeps),
+                   fluid_corrections=int(fluid_corrections),
                    fluid_solve=bool(fluid_solve) if fluid_solve is not None else (
                        system.slip == "normal" or (X is not None and mesh_finer_than_kernel(system, X, fluid.kernel_width))))
 
@@ -453,7 +482,8 @@ class MultirateStepper(FluidSolveStepper):
         solver = None
         if self.fluid_solve:  # the midpoint solve linearizes at X_{n/2}, so its force is F(X_{n/2})
             F, minus_hessian = self.linearized_forces(X, t)
-            u_next, dX_fluid, info = self.midpoint_fluid_update(state.u_hat, key_fluid, F, minus_hessian, stencil)
+            u_next, dX_fluid, info = self.midpoint_fluid_update(
+                state.u_hat, key_fluid, F, minus_hessian, stencil, lambda dX: self.system.forces(X + dX, t))
             solver = self.solver_stats(state, info.iterations, info.residual)
         else:
             u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F_sum / (n // 2), stencil)
