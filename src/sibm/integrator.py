@@ -309,7 +309,6 @@ class ImplicitStepper(FluidSolveStepper):
         explicit = ExplicitStepper.create(fluid, system, dt)
         return cls(fluid, explicit.dt, explicit.coefficients, system, tolerance=float(tolerance),
                    max_iterations=int(max_iterations), slip_substeps=int(slip_substeps),
-                   fluid_corrections=int(fluid_corrections),
                    divergence_correction=bool(divergence_correction))
 
     def slip_divergence(self, X, t, key, delta):
