@@ -7,7 +7,10 @@ multirate step's fluid solve steps the modes only the fluid moves:
   exact for a quadratic energy at every Δt;
 - ``k corrections``: k simplified Newton corrections of it towards the trapezoidal rule
   Δx = Δt (F(x) + F(x + Δx))/2 + √(2Δt) ξ, with the Jacobian 1 + ½Δt E''(x) at the start
-  (``multirate.fluid_corrections``).
+  (``multirate.fluid_corrections``);
+- ``linear + drift``: the midpoint solve plus k_BT d/dx [Δt/(1 + ½Δt E''(x))], the drift of its
+  effective mobility's dependence on x through the Hessian (docs/multirate.md, "The drift of the
+  fluid solve").
 
 Prints ⟨E⟩/⟨E⟩_Gibbs − 1 ± its standard error (independent walkers) against the quadrature, for
 a = Δt E''(0) from 0.3 to 10, the range of ½a ∈ [0, 5] `sibm check` reports for the 2562-vertex
@@ -28,9 +31,10 @@ def gibbs_mean_energy(alpha: float) -> float:
     return quad(lambda x: energy(x) * weight(x), -30, 30)[0] / quad(weight, -30, 30)[0]
 
 
-def mean_energy(alpha: float, dt: float, corrections: int, walkers: int, steps: int, seed: int = 0):
+def mean_energy(alpha: float, dt: float, corrections: int, walkers: int, steps: int, seed: int = 0,
+                hessian_drift: bool = False):
     """(mean, standard error) of E over ``steps`` steps of ``walkers`` independent walkers from x = 0,
-    the first 200 steps dropped."""
+    the first 200 steps dropped; ``hessian_drift`` adds the linear solve's drift (module docstring)."""
     rng = np.random.default_rng(seed)
     force = lambda x: -(x + alpha * x**3)  # noqa: E731
     x, total, counted = np.zeros(walkers), np.zeros(walkers), 0
@@ -40,6 +44,8 @@ def mean_energy(alpha: float, dt: float, corrections: int, walkers: int, steps: 
         dx = (dt * force(x) + noise) / jacobian
         for _ in range(corrections):
             dx -= (dx - 0.5 * dt * (force(x) + force(x + dx)) - noise) / jacobian
+        if hessian_drift:
+            dx -= dt * 0.5 * dt * 6 * alpha * x / jacobian**2  # d/dx [Δt / jacobian]
         x = x + dx
         if step >= 200:
             total += x * x / 2 + alpha * x**4 / 4
@@ -55,14 +61,15 @@ def main():
     parser.add_argument("--steps", type=int, default=1500)
     args = parser.parse_args()
     exact = gibbs_mean_energy(args.alpha)
-    variants = {"linear": 0, "1 correction": 1, "2 corrections": 2, "3 corrections": 3}
+    variants = {"linear": (0, False), "1 correction": (1, False), "2 corrections": (2, False),
+                "3 corrections": (3, False), "linear + drift": (0, True)}
     print(f"alpha = {args.alpha:g}: <E>_Gibbs = {exact:.5f}; <E>/<E>_Gibbs - 1 (± standard error)")
     print("| a = dt E''(0) | " + " | ".join(variants) + " |")
     print("|---" * (len(variants) + 1) + "|")
     for dt in (0.3, 1.0, 4.0, 10.0):
         cells = []
-        for k in variants.values():
-            mean, stderr = mean_energy(args.alpha, dt, k, args.walkers, args.steps)
+        for k, drift in variants.values():
+            mean, stderr = mean_energy(args.alpha, dt, k, args.walkers, args.steps, hessian_drift=drift)
             cells.append(f"{mean / exact - 1:+.4f} ± {stderr / exact:.4f}")
         print(f"| {dt:g} | " + " | ".join(cells) + " |")
 

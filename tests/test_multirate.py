@@ -27,12 +27,17 @@ from test_cli import TINY
 from test_implicit import K_STIFF, _dimer_records, _stiff_dimers, assert_resume_is_bit_for_bit
 
 
-def _linear_model():
-    path = Path(__file__).resolve().parents[1] / "examples" / "multirate_linear.py"
-    spec = importlib.util.spec_from_file_location("multirate_linear", path)
+def _example(name: str):
+    """The module examples/``name``.py."""
+    path = Path(__file__).resolve().parents[1] / "examples" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _linear_model():
+    return _example("multirate_linear")
 
 
 def test_in_the_linear_case_the_fluid_solve_needs_the_force_where_it_linearizes():
@@ -343,12 +348,24 @@ def test_in_one_dimension_the_linearized_solve_is_biased_for_an_anharmonic_energ
     """examples/fluid_solve_anharmonic.py at a = Δt E''(0) = 1, E = x²/2 + 0.05 x⁴/4: the midpoint
     solve's ⟨E⟩ is 4 % above the Gibbs value (docs/multirate.md), three corrections bring it within
     3 SE of it."""
-    path = Path(__file__).resolve().parents[1] / "examples" / "fluid_solve_anharmonic.py"
-    spec = importlib.util.spec_from_file_location("fluid_solve_anharmonic", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = _example("fluid_solve_anharmonic")
     exact = module.gibbs_mean_energy(0.05)
     linear = module.mean_energy(0.05, 1.0, 0, walkers=2000, steps=800)
     corrected = module.mean_energy(0.05, 1.0, 3, walkers=2000, steps=800)
     assert linear[0] - exact > 0.03 * exact and linear[1] < 0.002 * exact, (linear, exact)
     assert abs(corrected[0] - exact) < 3 * corrected[1], (corrected, exact)
+
+
+def test_in_two_dimensions_the_explicit_drift_biases_the_solve_and_its_own_drift_does_not():
+    """examples/fluid_solve_drift.py at ½a_x = 10 (k_x = 20, Δt = 1): with the mobility's coupling
+    of the stiff x to the soft y, the explicit step's drift Δt k_BT∇·M in the solve moves ⟨y⟩ by
+    about one standard deviation of y and nearly doubles k_y⟨y²⟩ (docs/multirate.md); the solve's
+    own drift k_BT∇·M_eff by the random finite difference leaves under 2 % of that shift and
+    k_y⟨y²⟩ within 1 %. For a constant mobility (q = 0) the solve is exact: within 3 SE of Gibbs."""
+    module = _example("fluid_solve_drift")
+    (y_explicit, se_explicit), (var_explicit, _), _ = module.moments(20.0, 1.0, "explicit", walkers=2000, steps=1000)
+    (y_solve, se_solve), (var_solve, _), _ = module.moments(20.0, 1.0, "solve", walkers=2000, steps=1000)
+    assert y_explicit > 1.0 and y_explicit > 100 * se_explicit and var_explicit > 1.5, (y_explicit, var_explicit)
+    assert abs(y_solve) < 0.02 * y_explicit and abs(var_solve - 1) < 0.01, (y_solve, var_solve)
+    (y0, se0), (var0, sv0), (x0, sx0) = module.moments(20.0, 1.0, "explicit", walkers=2000, steps=1000, q=0.0)
+    assert abs(y0) < 3 * se0 and abs(var0 - 1) < 3 * sv0 and abs(x0 - 1) < 3 * sx0, (y0, var0, x0)
