@@ -361,11 +361,12 @@ def test_in_two_dimensions_the_explicit_drift_biases_the_solve_and_its_own_drift
     of the stiff x to the soft y, the explicit step's drift Δt k_BT∇·M in the solve moves ⟨y⟩ by
     about one standard deviation of y and nearly doubles k_y⟨y²⟩ (docs/multirate.md); the solve's
     own drift k_BT∇·M_eff by the random finite difference leaves under 2 % of that shift and
-    k_y⟨y²⟩ within 1 %. For a constant mobility (q = 0) the solve is exact: within 3 SE of Gibbs."""
+    k_y⟨y²⟩ within its first-order error (+0.5 % at 4000 walkers × 2000 steps) and 3 SE of 1. For
+    a constant mobility (q = 0) the solve is exact: within 3 SE of Gibbs."""
     module = _example("fluid_solve_drift")
     (y_explicit, se_explicit), (var_explicit, _), _ = module.moments(20.0, 1.0, "explicit", walkers=2000, steps=1000)
-    (y_solve, se_solve), (var_solve, _), _ = module.moments(20.0, 1.0, "solve", walkers=2000, steps=1000)
+    (y_solve, se_solve), (var_solve, se_var), _ = module.moments(20.0, 1.0, "solve", walkers=2000, steps=1000)
     assert y_explicit > 1.0 and y_explicit > 100 * se_explicit and var_explicit > 1.5, (y_explicit, var_explicit)
-    assert abs(y_solve) < 0.02 * y_explicit and abs(var_solve - 1) < 0.01, (y_solve, var_solve)
+    assert abs(y_solve) < 0.02 * y_explicit and abs(var_solve - 1) < 0.005 + 3 * se_var, (y_solve, var_solve, se_var)
     (y0, se0), (var0, sv0), (x0, sx0) = module.moments(20.0, 1.0, "explicit", walkers=2000, steps=1000, q=0.0)
     assert abs(y0) < 3 * se0 and abs(var0 - 1) < 3 * sv0 and abs(x0 - 1) < 3 * sx0, (y0, var0, x0)
