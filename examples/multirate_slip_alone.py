@@ -13,12 +13,11 @@ away from the reference, not a relaxed mean.
         [--substeps N] [--ns T] [--seed S] [--metropolis]
         [--reference MC_FOLDER [--reference-after T0]]
 
-With ``--metropolis`` the slip part is sampled exactly instead (normal slip): in each substep,
-each colour class of membrane vertices (no two of them adjacent) moves along its normal lines,
-which it does not change since a vertex's normal depends only on its neighbours
-(docs/coupling.md), by a Langevin proposal with a Metropolis–Hastings test of the whole class;
-then the solutes. That leaves exp(−Ẽ/k_BT) exactly at any δt: a reference for the substeps, not
-a dynamics (a rejected class stands still; docs/stability.md, "An exact slip part").
+With ``--metropolis`` the substeps are those of ``multirate.slip_metropolis`` instead
+(:mod:`sibm.metropolis`): in each substep each colour class of membrane vertices (no two of them
+adjacent; the solutes with one class) moves by a Langevin proposal with a Metropolis–Hastings
+test of the whole class. They keep exp(−Ẽ/k_BT) exactly at any δt, so their row is the
+reference for the substeps (docs/stability.md, "An exact slip part").
 
 It starts at the positions of FOLDER's newest checkpoint (a Monte Carlo run of the same config,
 for instance; without it, the config's initial positions), runs T ns of substeps (n per ns of
@@ -37,10 +36,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm import io
+from sibm import io, metropolis
 from sibm.builder import build, start_positions
 from sibm.config import ConfigError, load_config
-from sibm.mesh import vertex_normals
 from sibm.statistics import mean_stderr
 
 
@@ -72,93 +70,18 @@ def slip_alone(sim, X, n_steps: int, seed: int, substeps=None, report=None):
     return np.array(records), n
 
 
-def colour_classes(mesh) -> np.ndarray:
-    """A colour per vertex, no two adjacent vertices alike (greedy, highest degree first)."""
-    n_v = mesh.n_vertices
-    neighbours = [set() for _ in range(n_v)]
-    for i, j in np.asarray(mesh.edges):
-        neighbours[i].add(j)
-        neighbours[j].add(i)
-    colour = -np.ones(n_v, dtype=int)
-    for v in sorted(range(n_v), key=lambda v: -len(neighbours[v])):
-        taken = {colour[u] for u in neighbours[v]}
-        colour[v] = next(c for c in range(n_v) if c not in taken)
-    return colour
-
-
-def class_masks(system) -> np.ndarray:
-    """(classes, points) 0/1 masks: the membrane's colour classes, then the solutes (if any)."""
-    colour = colour_classes(system.mesh)
-    n_v, n_p = system.n_membrane, system.n_solutes
-    masks = [np.concatenate([colour == c, np.zeros(n_p, bool)]) for c in range(colour.max() + 1)]
-    if n_p:
-        masks.append(np.concatenate([np.zeros(n_v, bool), np.ones(n_p, bool)]))
-    return np.array(masks, dtype=float)
-
-
-def metropolis_proposal(system, kT, dt, X, gradient, mask, draw, energy_and_gradient):
-    """The Langevin proposal over δt = ``dt`` for the points in ``mask`` from X, with the standard
-    normal ``draw``: membrane vertices along their normals at X (which the move leaves as they are,
-    no two movers being adjacent), solutes in all directions, mobility 1/γ. Returns Y, Ẽ(Y), ∇Ẽ(Y),
-    log q(Y→X) − log q(X→Y) and the draw that proposes X from Y."""
-    n_v = system.n_membrane
-    normals = vertex_normals(X[:n_v], system.mesh)
-
-    def along_lines(v):
-        return mask[:, None] * jnp.concatenate([normals * jnp.sum(normals * v[:n_v], -1, keepdims=True), v[n_v:]])
-
-    mobility = system.mobility[:, None]
-    scale = jnp.sqrt(2.0 * kT * dt * mobility)
-    noise = along_lines(scale * draw)
-    move = along_lines(-dt * mobility * gradient) + noise
-    Y = X + move
-    energy_Y, gradient_Y = energy_and_gradient(Y)
-    back = -move + along_lines(dt * mobility * gradient_Y)  # the noise that proposes X from Y
-    log_q_ratio = -0.5 * jnp.sum((back ** 2 - noise ** 2) / scale ** 2)
-    return Y, energy_Y, gradient_Y, log_q_ratio, back / scale
-
-
-def metropolis_class_move(system, kT, dt, X, energy, gradient, mask, key, energy_and_gradient):
-    """One Metropolis-adjusted move of the points in ``mask`` (:func:`metropolis_proposal`);
-    returns (X, Ẽ, ∇Ẽ, accepted)."""
-    key_noise, key_test = jax.random.split(key)
-    Y, energy_Y, gradient_Y, log_q_ratio, _ = metropolis_proposal(
-        system, kT, dt, X, gradient, mask, jax.random.normal(key_noise, X.shape), energy_and_gradient)
-    accept = jnp.log(jax.random.uniform(key_test)) < -(energy_Y - energy) / kT + log_q_ratio
-    pick = lambda a, b: jnp.where(accept, a, b)  # noqa: E731
-    return pick(Y, X), pick(energy_Y, energy), pick(gradient_Y, gradient), accept
-
-
-def require_normal_slip(system):
-    """ValueError unless the membrane slips along its normals, as the Metropolis sampler moves it."""
-    if system.slip != "normal":
-        raise ValueError("the Metropolis sampler moves the vertices along their normals: it needs membrane.slip = 'normal'")
-
-
 def metropolis_slip(sim, X, n_steps: int, seed: int, substeps=None, report=None):
-    """As :func:`slip_alone`, the slip part sampled exactly by colour classes (module docstring):
-    the energy terms (k_BT) after each step, the substeps per step and the acceptance rate."""
+    """As :func:`slip_alone`, with the Metropolis-adjusted substeps of
+    ``multirate.slip_metropolis`` (:mod:`sibm.metropolis`): the energy terms (k_BT) after each
+    step, the substeps per step and the fraction of class moves accepted."""
     system, kT = sim.system, sim.fluid.kT
-    require_normal_slip(system)
     n = sim.stepper.slip_substeps if substeps is None else int(substeps)
-    delta, masks = sim.stepper.dt / n, jnp.asarray(class_masks(system))
+    delta, masks = sim.stepper.dt / n, jnp.asarray(metropolis.slip_classes(system))
 
     @jax.jit
     def one_step(X, key):
         listed = system.with_neighbour_lists(X)
-        energy_and_gradient = jax.value_and_grad(lambda Y: listed.energy(Y, 0.0))
-
-        def move(carry, inputs):
-            X, energy, gradient, accepted = carry
-            mask, key = inputs
-            X, energy, gradient, ok = metropolis_class_move(system, kT, delta, X, energy, gradient, mask, key,
-                                                            energy_and_gradient)
-            return (X, energy, gradient, accepted + ok), None
-
-        def substep(carry, key):
-            return jax.lax.scan(move, carry, (masks, jax.random.split(key, masks.shape[0])))[0], None
-
-        (X, _, _, accepted), _ = jax.lax.scan(substep, (X, *energy_and_gradient(X), 0), jax.random.split(key, n))
+        X, _, accepted = metropolis.substeps(listed, kT, delta, X, jax.random.split(key, n), masks, 0.0)
         parts = system.split(X)
         return X, accepted, jnp.stack([term(parts, 0.0) for term in system.terms]) / kT
 
@@ -181,7 +104,8 @@ def main(argv=None):
     parser.add_argument("--substeps", type=int, help="slip substeps per step (default: the run's)")
     parser.add_argument("--ns", type=float, default=100.0, help="simulated ns (default 100)")
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--metropolis", action="store_true", help="sample the slip part exactly (normal slip)")
+    parser.add_argument("--metropolis", action="store_true",
+                        help="the Metropolis-adjusted substeps of multirate.slip_metropolis (exact alone)")
     parser.add_argument("--reference", help="a run folder (Monte Carlo of the same energy) to compare with")
     parser.add_argument("--reference-after", type=float, default=0.0, help="ns (or moves) of the reference to skip")
     args = parser.parse_args(argv)
@@ -202,10 +126,6 @@ def main(argv=None):
             print(f"step {i + 1} of {n_steps}, {time.perf_counter() - begun:.0f} s", file=sys.stderr, flush=True)
 
     if args.metropolis:
-        try:
-            require_normal_slip(sim.system)
-        except ValueError as error:
-            sys.exit(f"multirate_slip_alone: {error}")
         records, n, acceptance = metropolis_slip(sim, X, n_steps, args.seed, args.substeps, report)
         how = f"Metropolis-adjusted by colour class, acceptance {acceptance:.3f}"
     else:

@@ -14,6 +14,7 @@ from sibm.mesh import (
     mesh_quality,
     total_area,
     vertex_areas,
+    vertex_colouring,
     vertex_normals,
 )
 
@@ -78,3 +79,13 @@ def test_open_or_misoriented_surfaces_are_rejected():
     with pytest.raises(ValueError, match="oriented"):
         mesh_from_faces(flipped)
     assert isinstance(mesh, Mesh)
+
+
+@pytest.mark.parametrize("level, colours", [(1, 4), (2, 4), (3, 5), (4, 5)])
+def test_vertex_colouring_leaves_no_edge_within_a_colour(level, colours):
+    """DSatur on the icospheres: every edge joins two colours, with at most five colours (at
+    least four: the icosahedron's degree-5 vertices rule out three)."""
+    mesh = icosphere(level)[1]
+    colour = vertex_colouring(mesh)
+    assert np.all(colour[mesh.edges[:, 0]] != colour[mesh.edges[:, 1]])
+    assert set(colour) == set(range(colours))

@@ -58,11 +58,15 @@ def test_in_the_linear_case_the_fluid_solve_needs_the_force_where_it_linearizes(
     assert lin.gibbs_error(H, S, M, 1.0, lin.substeps(H, S, 1.0), force="mean") > 0.07
 
 
-def test_quadratic_energy_has_its_exact_law_at_a_step_the_explicit_scheme_cannot_take():
+@pytest.mark.parametrize("slip_metropolis", [False, True], ids=["averaged", "metropolis"])
+def test_quadratic_energy_has_its_exact_law_at_a_step_the_explicit_scheme_cannot_take(slip_metropolis):
     """Zero-rest-length springs (3.12), 2KΔt/γ = 22.9 at Δt = 1 ns: the slip substeps with the
-    averaged noise keep ⟨|r|²⟩ = 3k_BT/K, and the fluid its temperature (4.5) and its modal
-    temperatures (4.7). (The explicit step flies apart here: test_implicit.)"""
-    sim, rec = _dimer_records(_stiff_dimers("multirate"), 4000)
+    averaged noise, and the Metropolis-adjusted ones (:mod:`sibm.metropolis`), keep ⟨|r|²⟩ =
+    3k_BT/K, and the fluid its temperature (4.5) and its modal temperatures (4.7). (The explicit
+    step flies apart here: test_implicit.)"""
+    data = _stiff_dimers("multirate").model_dump()
+    data["multirate"]["slip_metropolis"] = slip_metropolis
+    sim, rec = _dimer_records(parse_config(data), 4000)
     kT = sim.config.kT
     r2 = mean_stderr(rec["r2"][200:].mean(axis=1) * K_STIFF / (3 * kT))
     assert r2.stderr < 0.02, r2
@@ -96,6 +100,9 @@ def test_bad_multirate_settings_are_refused_by_name():
         parse_config({"time": {"scheme": "multirate", "slip_noise": "averaged"}})
     with pytest.raises(ValueError, match="multirate.fluid_corrections = 2: corrects the fluid solve"):
         parse_config({"time": {"scheme": "multirate"}, "multirate": {"fluid_corrections": 2, "fluid_solve": False}})
+    with pytest.raises(ValueError, match="multirate.slip_metropolis = true: .* needs fluid.thermal = true"):
+        parse_config({"time": {"scheme": "multirate"}, "multirate": {"slip_metropolis": True},
+                      "fluid": {"thermal": False}})
     sim = build(_stiff_dimers("multirate"))
     with pytest.raises(ValueError, match="slip_substeps"):
         MultirateStepper.create(sim.fluid, sim.system, 1.0)  # neither a number nor X
@@ -106,6 +113,11 @@ def test_multirate_resume_is_bit_for_bit(tmp_path, fluid_solve):
     """The averaged noise chains the last substep of step n to the first draw of step n + 1, which
     a resumed run draws again from the step's key; with the fluid solve, its statistics too."""
     assert_resume_is_bit_for_bit(tmp_path, "multirate", f"multirate.fluid_solve={str(fluid_solve).lower()}")
+
+
+def test_multirate_resume_with_metropolis_adjusted_slip_is_bit_for_bit(tmp_path):
+    """Each substep's class moves draw from the step's key: a resumed run draws them again."""
+    assert_resume_is_bit_for_bit(tmp_path, "multirate", "multirate.slip_metropolis=true")
 
 
 def test_slip_draws_are_distinct_within_a_step_and_chained_across_steps():
@@ -142,6 +154,16 @@ def test_check_reports_the_substeps_rate_and_refuses_too_few_substeps(capsys):
     # 2 substeps: δt μ = 11.5, beyond the explicit substeps' limit 2
     assert main(["check", str(TINY), *stiff, "--set", "multirate.slip_substeps=2"]) == EXIT_UNSTABLE
     assert "UNSTABLE: at or above 2 (raise multirate.slip_substeps)" in capsys.readouterr().out
+    # Metropolis-adjusted: the acceptance over the probe (at the default 24 substeps, δt μ = 0.96,
+    # 0.48: the Euler proposal's variance is 1/(1 − δt μ/2) of the Gibbs one); at 2 substeps the
+    # proposals overshoot and are rejected, which is slow but not unstable
+    metropolis = [*stiff, "--set", "multirate.slip_metropolis=true"]
+    assert main(["check", str(TINY), *metropolis, "--set", "multirate.slip_substeps=96"]) == 0
+    out = capsys.readouterr().out
+    assert "multirate: Metropolis-adjusted slip substeps: acceptance " in out and "LOW" not in out, out
+    assert main(["check", str(TINY), *metropolis, "--set", "multirate.slip_substeps=2"]) == 0
+    out = capsys.readouterr().out
+    assert "proposals overshoot and are rejected" in out and ": LOW, below 0.5" in out, out
 
 
 @pytest.mark.parametrize("slip", ["isotropic", "normal"])

@@ -104,49 +104,51 @@ def _slip_alone_example():
     return example
 
 
-def test_the_metropolis_class_move_keeps_its_lines_and_forms_the_metropolis_hastings_ratio():
-    """examples/multirate_slip_alone.py --metropolis on SMALL with normal slip: no two vertices of
-    a colour class are adjacent; a class proposal leaves the movers' normals as they were (each
-    depends only on its neighbours), moves each mover along its normal, the solutes freely and
-    nothing else; its log q(Y→X) − log q(X→Y) equals that of independent Gaussians along the
-    lines (1-D per vertex, 3-D per solute); the draw it returns proposes X from Y, with the
-    opposite ratio; and a few sampler steps run, with an acceptance in (0, 1]."""
+@pytest.mark.parametrize("slip", ["normal", "isotropic"])
+def test_the_metropolis_class_move_keeps_its_lines_and_forms_the_metropolis_hastings_ratio(slip):
+    """sibm.metropolis on SMALL: every point lies in one class, no two vertices of a class are
+    adjacent; with normal slip a class proposal leaves the movers' normals as they were (each
+    depends only on its neighbours) and moves each mover along its normal, with isotropic slip
+    freely; the solutes move freely and nothing outside the class moves; log q(Y→X) − log
+    q(X→Y) equals that of independent Gaussians (1-D per vertex along its normal, or 3-D); the
+    draw it returns proposes X from Y, with the opposite ratio; and the stepper's substeps run,
+    with an acceptance in (0, 1]."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
+    from sibm import metropolis
     from sibm.builder import build
     from sibm.mesh import vertex_normals
 
-    example = _slip_alone_example()
     data = {section: dict(values) for section, values in SMALL.items()}
-    data["membrane"]["slip"] = "normal"
+    data["membrane"]["slip"] = slip
     data["time"].update(scheme="multirate", dt=1.0, slip_noise="independent")
     sim = build(parse_config(data))
     system, kT, n_v = sim.system, sim.fluid.kT, sim.system.n_membrane
-    colour = example.colour_classes(system.mesh)
+    masks = metropolis.slip_classes(system)
     edges = np.asarray(system.mesh.edges)
-    assert np.all(colour[edges[:, 0]] != colour[edges[:, 1]])
-    masks = example.class_masks(system)
-    assert masks.shape[0] == colour.max() + 2 and np.all(masks.sum(axis=0) == 1)
+    assert np.all(masks.sum(axis=0) == 1)
+    assert not np.any(masks[:, edges[:, 0]] * masks[:, edges[:, 1]])
     X = jnp.asarray(sim.X0) + 0.3 * jax.random.normal(jax.random.key(1), sim.X0.shape)
     energy_and_gradient = jax.value_and_grad(lambda Y: system.energy(Y, 0.0))
     delta, mobility = 0.05, np.asarray(system.mobility)
-    propose = jax.jit(lambda X, mask, draw: example.metropolis_proposal(
+    propose = jax.jit(lambda X, mask, draw: metropolis.proposal(
         system, kT, delta, X, energy_and_gradient(X)[1], mask, draw, energy_and_gradient))
-    for c in (1, masks.shape[0] - 1):  # a vertex class, the solutes
+    with_solutes = int(np.flatnonzero(masks[:, n_v:].any(axis=1))[0])
+    for c in sorted({0, with_solutes}):
         mask = jnp.asarray(masks[c])
         Y, _, _, log_q, back = propose(X, mask, jax.random.normal(jax.random.key(c), X.shape))
         step, movers = np.asarray(Y - X), masks[c] > 0
         np.testing.assert_array_equal(step[~movers], 0.0)
         assert np.abs(step[movers]).max() > 0
-        # independent densities: vertex i moves by t_i along n_i, a solute by a 3-vector
+        # independent densities: vertex i moves by t_i along n_i (normal slip) or by a 3-vector
         G_X, G_Y = np.asarray(energy_and_gradient(X)[1]), np.asarray(energy_and_gradient(Y)[1])
         variance = 2 * kT * delta * mobility
         normals = np.asarray(vertex_normals(X[:n_v], system.mesh))
         log_q_expected = 0.0
         for i in np.flatnonzero(movers):
-            if i < n_v:
+            if i < n_v and slip == "normal":
                 n_i = normals[i]
                 t = step[i] @ n_i
                 np.testing.assert_allclose(step[i], t * n_i, atol=1e-12 * np.abs(step).max())
@@ -155,16 +157,45 @@ def test_the_metropolis_class_move_keeps_its_lines_and_forms_the_metropolis_hast
                 forward, reverse = step[i] + delta * mobility[i] * G_X[i], -step[i] + delta * mobility[i] * G_Y[i]
             log_q_expected += -0.5 * (np.sum(reverse ** 2) - np.sum(forward ** 2)) / variance[i]
         np.testing.assert_allclose(float(log_q), log_q_expected, rtol=1e-9, atol=1e-9)
-        if c == 1:
-            vertices = np.flatnonzero(movers[:n_v])
-            after = np.asarray(vertex_normals(Y[:n_v], system.mesh))
-            np.testing.assert_allclose(after[vertices], normals[vertices], atol=1e-12)
+        vertices = np.flatnonzero(movers[:n_v])
+        after = np.asarray(vertex_normals(Y[:n_v], system.mesh))
+        np.testing.assert_allclose(after[vertices], normals[vertices], atol=1e-12)
         X_back, _, _, log_q_back, _ = propose(Y, mask, back)
         np.testing.assert_allclose(np.asarray(X_back), np.asarray(X), atol=1e-9 * float(jnp.abs(X).max()))
         np.testing.assert_allclose(float(log_q_back), -float(log_q), rtol=1e-6, atol=1e-9)
-    records, n, acceptance = example.metropolis_slip(sim, sim.X0, 2, seed=1, substeps=4)
-    assert records.shape == (2, len(system.terms)) and np.all(np.isfinite(records)) and n == 4
-    assert 0 < acceptance <= 1
+    run = jax.jit(lambda X, keys: metropolis.substeps(system, kT, 0.025, X, keys, jnp.asarray(masks), 0.0))
+    X0 = jnp.asarray(sim.X0)
+    _, F_sum, _ = run(X0, jax.random.split(jax.random.key(2), 1))  # one substep: the force at its start
+    F0 = np.asarray(system.forces(X0, 0.0))
+    np.testing.assert_allclose(np.asarray(F_sum), F0, rtol=1e-12, atol=1e-12 * np.abs(F0).max())
+    Y, _, accepted = run(X0, jax.random.split(jax.random.key(2), 4))
+    assert np.all(np.isfinite(np.asarray(Y))) and 0 < int(accepted) <= 4 * masks.shape[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("slip, substeps", [("isotropic", 40), ("normal", 20)])
+def test_the_metropolis_adjusted_slip_substeps_alone_sample_the_monte_carlo_equilibrium(small_reference, slip,
+                                                                                      substeps):
+    """examples/multirate_slip_alone.py --metropolis on SMALL, 2000 ns from the icosphere (the
+    first 200 dropped): the shear and bending energies within 3 SE of the Monte Carlo reference
+    (measured against 20 000 moves, seed 1: isotropic, 40 substeps, acceptance 0.81, shear z =
+    +0.25, bending −1.17; normal, 20 substeps, acceptance 0.93, shear −1.18, bending −0.35; 40–60 s
+    each). Without the proposal ratio q(Y→X)/q(X→Y) the isotropic run's acceptance fell to 0.09
+    and its shear energy to 28.4 ± 0.2 against 50.5 k_BT."""
+    from sibm.builder import build
+
+    example = _slip_alone_example()
+    data = {section: dict(values) for section, values in SMALL.items()}
+    data["membrane"]["slip"] = slip
+    data["time"].update(scheme="multirate", dt=1.0, slip_noise="independent")
+    sim = build(parse_config(data))
+    records, n, acceptance = example.metropolis_slip(sim, sim.X0, 2000, seed=1, substeps=substeps)
+    assert n == substeps and 0.5 < acceptance < 1
+    names = [term.name for term in sim.system.terms]
+    for name in ("shear", "bending"):
+        c = compare(records[200:, names.index(name)], small_reference[f"energy_{name}"] / sim.fluid.kT)
+        assert abs(c.z) < 3 and c.ks.p_value > 0.01, (name, c)
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("correction, sigma", [(True, 10680.0), (False, 47170.0)], ids=["corrected", "literal"])

@@ -148,7 +148,8 @@ def build(config: RunConfig) -> Simulation:
         options = dict(slip_substeps=cfg.multirate.slip_substeps, X=X0, fluid_solve=cfg.solves,
                        tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
                        fluid_corrections=cfg.multirate.fluid_corrections,
-                       midpoint_interpolation=cfg.multirate.midpoint_interpolation)
+                       midpoint_interpolation=cfg.multirate.midpoint_interpolation,
+                       slip_metropolis=cfg.multirate.slip_metropolis)
     if cfg.time.scheme == "implicit":
         options = dict(tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
                        slip_substeps=cfg.implicit.slip_substeps, divergence_correction=cfg.implicit.divergence_correction,
@@ -266,6 +267,8 @@ def _observers(cfg: RunConfig, system: ImmersedSystem) -> tuple:
     if cfg.solves:
         out += [Observer("solver_iterations", lambda st, s: s.solver.iterations),
                 Observer("solver_residual", lambda st, s: s.solver.residual)]
+    if cfg.time.scheme == "multirate" and cfg.multirate.slip_metropolis:
+        out.append(Observer("slip_acceptance", lambda st, s: s.slip_acceptance))
     if cfg.confinement.kind == "sphere":  # the interaction term is the well (4.8)
         def wall(st, s):
             p = st.system.term("interaction").params

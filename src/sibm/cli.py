@@ -245,6 +245,10 @@ IMPLICIT_SADDLE_LIMIT = -0.5
 """The most negative eigenvalue x of ½a (``ImplicitMargins``) ``sibm check`` accepts: a saddle
 direction then grows at most 3× per (sub)step, and the singular x = −1 is twice as far."""
 
+METROPOLIS_LOW_ACCEPTANCE = 0.5
+"""Below this mean acceptance of the Metropolis-adjusted slip substeps over its probe, ``sibm
+check`` warns: the statics stay exact, but a class stands still in half its substeps."""
+
 
 def _check_implicit(sim, state, probe_steps: int) -> int:
     """The stiffness the implicit step absorbs (the explicit limit), its eigenvalue margins at the
@@ -333,9 +337,11 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
 
     def rate(where, X):
         a = delta * fastest_slip_rate(st.system, X)
-        ok = a < 2.0
-        print(f"multirate: slip substep dt mu = {a:.3g} {where}: "
-              + ("stable" if ok else "UNSTABLE: at or above 2 (raise multirate.slip_substeps)"))
+        ok = a < 2.0 or st.slip_metropolis  # the Metropolis test rejects what would diverge
+        verdict = "stable" if a < 2.0 else (
+            "at or above 2: the stiffest mode's proposals overshoot and are rejected (raise multirate.slip_substeps)"
+            if ok else "UNSTABLE: at or above 2 (raise multirate.slip_substeps)")
+        print(f"multirate: slip substep dt mu = {a:.3g} {where}: {verdict}")
         if ok and st.fluid_solve:
             m = implicit_margins(st, X)
             ok = m.fluid_smallest > IMPLICIT_SADDLE_LIMIT
@@ -346,7 +352,10 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
     stable = rate("at the initial configuration", sim.X0)
     if not (cfg.fluid.thermal and probe_steps > 0):
         return EXIT_OK if stable else EXIT_UNSTABLE
-    observe = (lambda s_, s: {"iterations": s.solver.iterations}) if st.fluid_solve else (lambda s_, s: {})
+    def observe(s_, s):
+        return ({"iterations": s.solver.iterations} if st.fluid_solve else {}) | (
+            {"acceptance": s.slip_acceptance} if st.slip_metropolis else {})
+
     runner = BlockRunner(st, sim.key, observe, 1, sim.status, sim.messages, record_after=True)
     try:
         result = runner(state, probe_steps)
@@ -357,6 +366,13 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
         its = result.records["iterations"]
         print(f"multirate: GMRES iterations per step over a thermal probe of {probe_steps} steps: mean "
               f"{np.mean(its):.1f}, max {np.max(its)}")
+    if st.slip_metropolis:
+        accepted = result.records["acceptance"]
+        low = np.mean(accepted) < METROPOLIS_LOW_ACCEPTANCE
+        print(f"multirate: Metropolis-adjusted slip substeps: acceptance {np.mean(accepted):.3g} (lowest step "
+              f"{np.min(accepted):.3g}) over the probe"
+              + (f": LOW, below {METROPOLIS_LOW_ACCEPTANCE:g}: rejected classes stand still, which slows the slip "
+                 "(raise multirate.slip_substeps)" if low else ""))
     stable = rate(f"after a thermal probe of {probe_steps} steps", result.state.X) and stable
     return EXIT_OK if stable else EXIT_UNSTABLE
 

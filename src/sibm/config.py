@@ -176,6 +176,13 @@ class MultirateConfig(_Section):
                                                    "bending energy 10 % hot over 2600 ns), false elsewhere (the 162- "
                                                    "and 642-vertex vesicles matched Monte Carlo interpolating at X); "
                                                    "needs multirate.fluid_solve")
+    slip_metropolis: bool = Field(False, description="each slip substep a Metropolis-adjusted Langevin move of "
+                                  "the membrane's colour classes (no two vertices of a class adjacent; the "
+                                  "solutes with one of them) in turn, with fresh noise: the slip part alone then "
+                                  "keeps the Gibbs law exactly at any substep, and a rejected class stands still "
+                                  "(docs/multirate.md, \"Metropolis-adjusted slip substeps\"); the time series "
+                                  "slip_acceptance holds each step's accepted fraction; costs one energy "
+                                  "gradient per class and substep; experimental")
 
 
 class OutputConfig(_Section):
@@ -292,6 +299,9 @@ class RunConfig(_Section):
         substeps = self.multirate.slip_substeps
         if substeps is not None and substeps % 2:
             raise ValueError(f"multirate.slip_substeps = {substeps}: must be even (the fluid acts at the middle substep)")
+        if self.multirate.slip_metropolis and self.time.scheme == "multirate" and not self.fluid.thermal:
+            raise ValueError("multirate.slip_metropolis = true: the Metropolis test samples the thermal equilibrium, "
+                             "needs fluid.thermal = true")
         for key in ("fluid_corrections", "midpoint_interpolation"):
             value = getattr(self.multirate, key)
             if value and self.time.scheme == "multirate" and not self.solves:

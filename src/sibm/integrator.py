@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sibm import metropolis
 from sibm.coupling import interpolate, make_stencil, spread
 from sibm.energy import ImmersedSystem
 from sibm.fluid import FluidCoefficients, draw_noise, fluid_coefficients, fluid_step, force_response
@@ -44,13 +45,15 @@ class SolverStats(NamedTuple):
 
 
 class State(NamedTuple):
-    """The dynamical state: fluid velocity (half spectrum), immersed points, step counter, and
-    the solver's statistics for a scheme that solves (None otherwise; not checkpointed)."""
+    """The dynamical state: fluid velocity (half spectrum), immersed points, step counter, the
+    solver's statistics for a scheme that solves, and the fraction of the last step's class moves
+    accepted where the slip substeps are Metropolis-adjusted (each None otherwise; not checkpointed)."""
 
     u_hat: jnp.ndarray  # (3, N, N, N//2+1) complex
     X: jnp.ndarray  # (M, 3)
     step: jnp.ndarray  # int scalar
     solver: Optional[SolverStats] = None
+    slip_acceptance: Optional[jnp.ndarray] = None  # float scalar
 
 
 @dataclass(frozen=True)
@@ -436,21 +439,31 @@ class MultirateStepper(FluidSolveStepper):
     lists built at the step's start (exact, docs/solutes.md). The fluid solve is the default for
     normal slip, whose in-plane modes only the fluid moves, and on a mesh finer than the kernel,
     where the explicit part ran the shear energy 0.7 % hot with isotropic slip (docs/stability.md);
-    without it, the explicit (3.58)–(3.60)."""
+    without it, the explicit (3.58)–(3.60).
+
+    With ``slip_metropolis`` each slip substep is instead a Metropolis-adjusted Langevin move of
+    each class of ``slip_classes`` in turn, with fresh noise (:mod:`sibm.metropolis`): the slip
+    part alone then keeps exp(−Ẽ/k_BT) exactly at any δt, and ``State.slip_acceptance`` is the
+    fraction of the step's class moves accepted."""
 
     scheme: ClassVar[str] = "multirate"
     slip_substeps: int = _static(default=2)
     fluid_solve: bool = _static(default=False)
+    slip_metropolis: bool = _static(default=False)
+    slip_classes: Optional[jnp.ndarray] = None  # (classes, points) masks (sibm.metropolis.slip_classes)
 
     @classmethod
     def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, slip_substeps: Optional[int] = None, X=None,
                fluid_solve: Optional[bool] = None, tolerance: float = TOLERANCE, max_iterations: int = MAX_ITERATIONS,
-               fluid_corrections: int = 0, midpoint_interpolation: Optional[bool] = None):
+               fluid_corrections: int = 0, midpoint_interpolation: Optional[bool] = None,
+               slip_metropolis: bool = False):
         """The step at Δt = ``dt``; without ``slip_substeps``, :func:`multirate_slip_substeps` at
         ``X`` (required then); ``fluid_solve`` by default for normal slip, and for a mesh finer
         than the kernel at ``X`` (:func:`mesh_finer_than_kernel`; as ``RunConfig.solves``);
         ``midpoint_interpolation`` (:class:`FluidSolveStepper`) by default where the fluid is solved
-        on a mesh finer than the kernel."""
+        on a mesh finer than the kernel; ``slip_metropolis`` needs thermal fluctuations."""
+        if slip_metropolis and not fluid.thermal:
+            raise ValueError("slip_metropolis: the Metropolis test samples exp(−Ẽ/k_BT), it needs thermal fluctuations")
         if slip_substeps is None:
             if X is None:
                 raise ValueError("MultirateStepper.create: give slip_substeps, or X for the automatic number")
@@ -469,10 +482,12 @@ class MultirateStepper(FluidSolveStepper):
         return cls(fluid, explicit.dt, explicit.coefficients, system, tolerance=float(tolerance),
                    max_iterations=int(max_iterations), slip_substeps=int(slip_substeps),
                    fluid_corrections=int(fluid_corrections), midpoint_interpolation=bool(midpoint_interpolation),
-                   fluid_solve=bool(fluid_solve))
+                   fluid_solve=bool(fluid_solve), slip_metropolis=bool(slip_metropolis),
+                   slip_classes=jnp.asarray(metropolis.slip_classes(system)) if slip_metropolis else None)
 
     def init(self, X, u_hat=None) -> State:
-        return super().init(X, u_hat) if self.fluid_solve else ExplicitStepper.init(self, X, u_hat)
+        state = super().init(X, u_hat) if self.fluid_solve else ExplicitStepper.init(self, X, u_hat)
+        return state._replace(slip_acceptance=jnp.ones((), jnp.float64)) if self.slip_metropolis else state
 
     def subcycle_slip(self, system, X, xi, keys, t, delta):
         """Explicit slip substeps of δt = ``delta`` with averaged noise, one per key (the key of the
@@ -505,9 +520,13 @@ class MultirateStepper(FluidSolveStepper):
         delta = self.dt / n
         key_fluid = jax.random.split(key)[0]
         draws = self.draw_keys(key, next_key)
-        xi = jax.random.normal(draws[0], state.X.shape)
         system = self.system.with_neighbour_lists(state.X)  # built once, for the step's substeps
-        X, xi, F_sum = self.subcycle_slip(system, state.X, xi, draws[1: n // 2 + 1], t, delta)
+        if self.slip_metropolis:
+            kT = self.fluid.kT
+            X, F_sum, accepted = metropolis.substeps(system, kT, delta, state.X, draws[: n // 2], self.slip_classes, t)
+        else:
+            xi = jax.random.normal(draws[0], state.X.shape)
+            X, xi, F_sum = self.subcycle_slip(system, state.X, xi, draws[1: n // 2 + 1], t, delta)
         stencil = make_stencil(X, self.fluid.grid, self.fluid.kernel_width)
         solver = None
         if self.fluid_solve:  # the midpoint solve linearizes at X_{n/2}, so its force is F(X_{n/2})
@@ -517,6 +536,10 @@ class MultirateStepper(FluidSolveStepper):
             solver = self.solver_stats(state, info.iterations, info.residual)
         else:
             u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F_sum / (n // 2), stencil)
+        if self.slip_metropolis:
+            X, _, more = metropolis.substeps(system, kT, delta, X + dX_fluid, draws[n // 2: n], self.slip_classes, t)
+            acceptance = (accepted + more) / (n * self.slip_classes.shape[0])
+            return State(u_next, X, state.step + 1, solver, acceptance)
         X, _, _ = self.subcycle_slip(system, X + dX_fluid, xi, draws[n // 2 + 1:], t, delta)
         return State(u_next, X, state.step + 1, solver)
 

@@ -45,6 +45,28 @@ def mesh_from_faces(faces) -> Mesh:
     return Mesh(faces, np.array(edges, dtype=np.int64), np.array(edge_faces, dtype=np.int64))
 
 
+def vertex_colouring(mesh: Mesh) -> np.ndarray:
+    """A colour per vertex (0, 1, …), no two adjacent vertices alike, by DSatur (Brélaz 1979):
+    colour next the vertex whose neighbours show the most distinct colours (ties: the most
+    uncoloured neighbours), with the least colour its neighbours leave. Four or five colours on
+    the icospheres of levels 1–5 (a triangulation with odd-degree vertices needs at least four)."""
+    n_v = mesh.n_vertices
+    neighbours = [[] for _ in range(n_v)]
+    for i, j in np.asarray(mesh.edges):
+        neighbours[i].append(j)
+        neighbours[j].append(i)
+    colour = np.full(n_v, -1)
+    seen = [set() for _ in range(n_v)]
+    saturation, uncoloured = np.zeros(n_v), np.array([len(nb) for nb in neighbours], dtype=float)
+    for _ in range(n_v):
+        v = int(np.argmax(np.where(colour < 0, saturation * n_v + uncoloured, -1.0)))
+        colour[v] = next(c for c in range(n_v) if c not in seen[v])
+        for u in neighbours[v]:
+            seen[u].add(colour[v])
+            saturation[u], uncoloured[u] = len(seen[u]), uncoloured[u] - 1
+    return colour
+
+
 ICOSPHERE_VERTEX_COUNTS = {level: 10 * 4**level + 2 for level in range(7)}
 
 

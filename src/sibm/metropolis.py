@@ -1,0 +1,93 @@
+"""Metropolis-adjusted slip substeps (``multirate.slip_metropolis``; docs/multirate.md,
+"Metropolis-adjusted slip substeps").
+
+The slip channel of the multirate step is overdamped Langevin dynamics with the slip mobility,
+dX = Υ⁻¹F dt + √(2k_BT Υ⁻¹) dW (3.61)–(3.62). Here each substep moves the points class by class,
+each class by the Euler–Maruyama proposal of that dynamics over δt followed by a
+Metropolis–Hastings test (MALA, Roberts & Tweedie 1996), so that the substeps alone keep
+exp(−Ẽ/k_BT) exactly at any δt; a rejected class stands still for that substep.
+
+A class is a set of membrane vertices no two of which are adjacent (:func:`vertex_colouring`),
+and one class also holds the solutes. The mobility of a mover then depends only on points that
+do not move: with isotropic slip it is the constant 1/γ, with normal slip n_i n_iᵀ/γ, and the
+vertex normal n_i (the normalized sum of the area vectors of the faces around i,
+:func:`sibm.mesh.vertex_normals`) does not depend on x_i, since Σ ½(x_j − x_i) × (x_k − x_i) over
+a closed fan is ½ Σ x_j × x_k. So a proposal moves each mover along its own lines, the move
+leaves those lines as they are, and the reverse proposal from Y has the same lines: the
+proposal ratio is that of Gaussians in the lines' coordinates, and the move is reversible with
+respect to the Gibbs law on each set of states that share the non-movers' positions and the
+movers' coordinates across their lines.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sibm.energy import ImmersedSystem
+from sibm.mesh import vertex_colouring
+
+
+def slip_classes(system: ImmersedSystem) -> np.ndarray:
+    """(classes, points) 0/1 masks, every point in exactly one: the colour classes of the
+    membrane's vertices (:func:`sibm.mesh.vertex_colouring`), the solutes joined to the smallest
+    (one class of them without a membrane)."""
+    n_v, n_p = system.n_membrane, system.n_solutes
+    if not n_v:
+        return np.ones((1, n_p))
+    colour = vertex_colouring(system.mesh)
+    masks = np.zeros((colour.max() + 1, n_v + n_p))
+    masks[colour, np.arange(n_v)] = 1.0
+    masks[np.argmin(masks.sum(axis=1)), n_v:] = 1.0
+    return masks
+
+
+def proposal(system: ImmersedSystem, kT: float, dt: float, X, gradient, mask, draw, energy_and_gradient):
+    """The Euler–Maruyama proposal over δt = ``dt`` for the points in ``mask`` from X, with the
+    standard normal ``draw``: Y = X + δt Υ⁻¹(X)F(X) + √(2k_BTδt Υ⁻¹(X)) 𝒩 on the movers (F = −∇Ẽ,
+    ``gradient`` = ∇Ẽ(X)). Returns Y, Ẽ(Y), ∇Ẽ(Y), log q(Y→X) − log q(X→Y), and the draw that
+    proposes X from Y (module docstring: Υ⁻¹ of the movers is the same at Y)."""
+    apply, noise = system.slip_operators(X)
+    variance = 2.0 * kT * dt * system.mobility[:, None]
+    forward = mask[:, None] * noise(draw, 2.0 * kT * dt)
+    move = mask[:, None] * apply(-gradient, dt) + forward
+    Y = X + move
+    energy_Y, gradient_Y = energy_and_gradient(Y)
+    apply_Y, _ = system.slip_operators(Y)
+    reverse = -move - mask[:, None] * apply_Y(-gradient_Y, dt)  # the noise that takes Y back to X
+    log_q_ratio = -0.5 * jnp.sum((reverse ** 2 - forward ** 2) / variance)
+    return Y, energy_Y, gradient_Y, log_q_ratio, reverse / jnp.sqrt(variance)
+
+
+def class_move(system: ImmersedSystem, kT: float, dt: float, X, energy, gradient, mask, key, energy_and_gradient):
+    """One Metropolis-adjusted move of the points in ``mask`` (:func:`proposal`), accepted with
+    probability min(1, exp(−ΔẼ/k_BT) q(Y→X)/q(X→Y)); returns (X, Ẽ, ∇Ẽ, accepted)."""
+    key_draw, key_test = jax.random.split(key)
+    Y, energy_Y, gradient_Y, log_q_ratio, _ = proposal(
+        system, kT, dt, X, gradient, mask, jax.random.normal(key_draw, X.shape), energy_and_gradient)
+    accepted = jnp.log(jax.random.uniform(key_test)) < -(energy_Y - energy) / kT + log_q_ratio
+    pick = lambda a, b: jnp.where(accepted, a, b)  # noqa: E731
+    return pick(Y, X), pick(energy_Y, energy), pick(gradient_Y, gradient), accepted
+
+
+def substeps(system: ImmersedSystem, kT: float, dt: float, X, keys, masks, t):
+    """One substep of δt = ``dt`` per key, each a :func:`class_move` of every class in ``masks``
+    in turn, for Ẽ of ``system`` at time t. Returns (X, the sum of the forces at the substeps'
+    starts, the number of accepted class moves)."""
+    energy_and_gradient = jax.value_and_grad(lambda Y: system.energy(Y, t))
+
+    def move(carry, inputs):
+        X, energy, gradient, accepted = carry
+        mask, key = inputs
+        X, energy, gradient, ok = class_move(system, kT, dt, X, energy, gradient, mask, key, energy_and_gradient)
+        return (X, energy, gradient, accepted + ok), None
+
+    def substep(carry, key):
+        X, energy, gradient, accepted, F_sum = carry
+        F_sum = F_sum - gradient
+        (X, energy, gradient, accepted), _ = jax.lax.scan(
+            move, (X, energy, gradient, accepted), (masks, jax.random.split(key, masks.shape[0])))
+        return (X, energy, gradient, accepted, F_sum), None
+
+    start = (X, *energy_and_gradient(X), jnp.asarray(0, jnp.int64), jnp.zeros_like(X))
+    (X, _, _, accepted, F_sum), _ = jax.lax.scan(substep, start, keys)
+    return X, F_sum, accepted
