@@ -81,7 +81,7 @@ def test_open_or_misoriented_surfaces_are_rejected():
     assert isinstance(mesh, Mesh)
 
 
-@pytest.mark.parametrize("level, colours", [(1, 4), (2, 4), (3, 5), (4, 5)])
+@pytest.mark.parametrize("level, colours", [(1, 4), (2, 4), (3, 5), (4, 5), (5, 5)])
 def test_vertex_colouring_leaves_no_edge_within_a_colour(level, colours):
     """DSatur on the icospheres: every edge joins two colours, with at most five colours (at
     least four: the icosahedron's degree-5 vertices rule out three)."""

@@ -106,6 +106,8 @@ def test_bad_multirate_settings_are_refused_by_name():
     sim = build(_stiff_dimers("multirate"))
     with pytest.raises(ValueError, match="slip_substeps"):
         MultirateStepper.create(sim.fluid, sim.system, 1.0)  # neither a number nor X
+    with pytest.raises(ValueError, match="slip_metropolis: .* needs thermal fluctuations"):
+        MultirateStepper.create(replace(sim.fluid, thermal=False), sim.system, 1.0, 4, slip_metropolis=True)
 
 
 @pytest.mark.parametrize("fluid_solve", [False, True])
@@ -154,16 +156,18 @@ def test_check_reports_the_substeps_rate_and_refuses_too_few_substeps(capsys):
     # 2 substeps: δt μ = 11.5, beyond the explicit substeps' limit 2
     assert main(["check", str(TINY), *stiff, "--set", "multirate.slip_substeps=2"]) == EXIT_UNSTABLE
     assert "UNSTABLE: at or above 2 (raise multirate.slip_substeps)" in capsys.readouterr().out
-    # Metropolis-adjusted: the acceptance over the probe (at the default 24 substeps, δt μ = 0.96,
-    # 0.48: the Euler proposal's variance is 1/(1 − δt μ/2) of the Gibbs one); at 2 substeps the
-    # proposals overshoot and are rejected, which is slow but not unstable
+    # Metropolis-adjusted: the acceptance over the probe, 0.48 at the default 24 substeps (δt μ =
+    # 0.96, six stiff coordinates in one test), none at 2, where the proposals overshoot: the
+    # step does not diverge, but the slip stands still, and the check fails
     metropolis = [*stiff, "--set", "multirate.slip_metropolis=true"]
     assert main(["check", str(TINY), *metropolis, "--set", "multirate.slip_substeps=96"]) == 0
     out = capsys.readouterr().out
     assert "multirate: Metropolis-adjusted slip substeps: acceptance " in out and "LOW" not in out, out
-    assert main(["check", str(TINY), *metropolis, "--set", "multirate.slip_substeps=2"]) == 0
+    assert main(["check", str(TINY), *metropolis]) == 0
+    assert ": LOW, below 0.5: rejected classes stand still" in capsys.readouterr().out
+    assert main(["check", str(TINY), *metropolis, "--set", "multirate.slip_substeps=2"]) == EXIT_UNSTABLE
     out = capsys.readouterr().out
-    assert "proposals overshoot and are rejected" in out and ": LOW, below 0.5" in out, out
+    assert "proposals overshoot and are rejected" in out and ": FROZEN, below 0.05" in out, out
 
 
 @pytest.mark.parametrize("slip", ["isotropic", "normal"])

@@ -107,7 +107,7 @@ def _slip_alone_example():
 @pytest.mark.parametrize("slip", ["normal", "isotropic"])
 def test_the_metropolis_class_move_keeps_its_lines_and_forms_the_metropolis_hastings_ratio(slip):
     """sibm.metropolis on SMALL: every point lies in one class, no two vertices of a class are
-    adjacent; with normal slip a class proposal leaves the movers' normals as they were (each
+    adjacent, and each class holds its share of the solutes; with normal slip a class proposal leaves the movers' normals as they were (each
     depends only on its neighbours) and moves each mover along its normal, with isotropic slip
     freely; the solutes move freely and nothing outside the class moves; log q(Y→X) − log
     q(X→Y) equals that of independent Gaussians (1-D per vertex along its normal, or 3-D); the
@@ -135,8 +135,8 @@ def test_the_metropolis_class_move_keeps_its_lines_and_forms_the_metropolis_hast
     delta, mobility = 0.05, np.asarray(system.mobility)
     propose = jax.jit(lambda X, mask, draw: metropolis.proposal(
         system, kT, delta, X, energy_and_gradient(X)[1], mask, draw, energy_and_gradient))
-    with_solutes = int(np.flatnonzero(masks[:, n_v:].any(axis=1))[0])
-    for c in sorted({0, with_solutes}):
+    assert np.all(masks[:, n_v:].sum(axis=1) >= system.n_solutes // masks.shape[0])  # dealt out over the classes
+    for c in range(masks.shape[0]):
         mask = jnp.asarray(masks[c])
         Y, _, _, log_q, back = propose(X, mask, jax.random.normal(jax.random.key(c), X.shape))
         step, movers = np.asarray(Y - X), masks[c] > 0

@@ -245,9 +245,10 @@ IMPLICIT_SADDLE_LIMIT = -0.5
 """The most negative eigenvalue x of ½a (``ImplicitMargins``) ``sibm check`` accepts: a saddle
 direction then grows at most 3× per (sub)step, and the singular x = −1 is twice as far."""
 
-METROPOLIS_LOW_ACCEPTANCE = 0.5
-"""Below this mean acceptance of the Metropolis-adjusted slip substeps over its probe, ``sibm
-check`` warns: the statics stay exact, but a class stands still in half its substeps."""
+METROPOLIS_LOW_ACCEPTANCE, METROPOLIS_FROZEN_ACCEPTANCE = 0.5, 0.05
+"""Below the first mean acceptance of the Metropolis-adjusted slip substeps over its probe,
+``sibm check`` warns (the statics stay exact, but a class stands still in half its substeps);
+below the second it fails: the slip barely moves."""
 
 
 def _check_implicit(sim, state, probe_steps: int) -> int:
@@ -366,14 +367,17 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
         its = result.records["iterations"]
         print(f"multirate: GMRES iterations per step over a thermal probe of {probe_steps} steps: mean "
               f"{np.mean(its):.1f}, max {np.max(its)}")
+    moving = True
     if st.slip_metropolis:
         accepted = result.records["acceptance"]
-        low = np.mean(accepted) < METROPOLIS_LOW_ACCEPTANCE
-        print(f"multirate: Metropolis-adjusted slip substeps: acceptance {np.mean(accepted):.3g} (lowest step "
-              f"{np.min(accepted):.3g}) over the probe"
-              + (f": LOW, below {METROPOLIS_LOW_ACCEPTANCE:g}: rejected classes stand still, which slows the slip "
-                 "(raise multirate.slip_substeps)" if low else ""))
-    stable = rate(f"after a thermal probe of {probe_steps} steps", result.state.X) and stable
+        mean = np.mean(accepted)
+        moving = mean >= METROPOLIS_FROZEN_ACCEPTANCE
+        verdict = "" if mean >= METROPOLIS_LOW_ACCEPTANCE else (
+            f": LOW, below {METROPOLIS_LOW_ACCEPTANCE:g}: rejected classes stand still, which slows the slip" if moving
+            else f": FROZEN, below {METROPOLIS_FROZEN_ACCEPTANCE:g}: the slip barely moves")
+        print(f"multirate: Metropolis-adjusted slip substeps: acceptance {mean:.3g} (lowest step {np.min(accepted):.3g}) "
+              f"over the probe{verdict}" + (" (raise multirate.slip_substeps)" if verdict else ""))
+    stable = rate(f"after a thermal probe of {probe_steps} steps", result.state.X) and stable and moving
     return EXIT_OK if stable else EXIT_UNSTABLE
 
 

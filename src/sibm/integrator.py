@@ -516,13 +516,12 @@ class MultirateStepper(FluidSolveStepper):
         this step's last substep)."""
         if next_key is None:
             raise ValueError("the multirate step needs the next step's key (sibm.integrator.advance passes it)")
-        n, t = self.slip_substeps, state.step * self.dt
+        n, t, kT = self.slip_substeps, state.step * self.dt, self.fluid.kT
         delta = self.dt / n
         key_fluid = jax.random.split(key)[0]
         draws = self.draw_keys(key, next_key)
         system = self.system.with_neighbour_lists(state.X)  # built once, for the step's substeps
         if self.slip_metropolis:
-            kT = self.fluid.kT
             X, F_sum, accepted = metropolis.substeps(system, kT, delta, state.X, draws[: n // 2], self.slip_classes, t)
         else:
             xi = jax.random.normal(draws[0], state.X.shape)

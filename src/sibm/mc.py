@@ -69,6 +69,7 @@ import numpy as np
 from sibm.energy import ImmersedSystem
 from sibm.fluid import FluidCoefficients, fluid_coefficients
 from sibm.integrator import Fluid, State, force_density
+from sibm.metropolis import accepts
 
 STEP_FACTOR = 0.5
 """c of the default step size ε = c·(k_BT/λ_max)^½ (acceptance near 0.8 on smooth energies)."""
@@ -116,9 +117,7 @@ def hmc_kernel(energy: Callable, kT: float, step_size, leapfrog_steps: int = LEA
 
         x, p, U1, g = jax.lax.fori_loop(0, leapfrog_steps, leapfrog, (X, p0 - 0.5 * eps * g, U0, g))
         p = p + 0.5 * eps * g  # the last kick was a half one
-        log_ratio = (U0 + 0.5 * jnp.sum(p0**2)) - (U1 + 0.5 * jnp.sum(p**2))
-        log_ratio = jnp.where(jnp.isfinite(log_ratio), log_ratio, -jnp.inf)
-        accepted = jnp.log(jax.random.uniform(key_accept, (), X.dtype)) < log_ratio
+        accepted = accepts((U0 + 0.5 * jnp.sum(p0**2)) - (U1 + 0.5 * jnp.sum(p**2)), key_accept)
         if allowed is not None:
             accepted = accepted & allowed(x)
         return jnp.where(accepted, x, X), accepted
@@ -146,9 +145,7 @@ def dilation_kernel(energy: Callable, kT: float, dilation_step, allowed: Callabl
         log_scale = dilation_step * jax.random.uniform(key_scale, (), X.dtype, -1.0, 1.0)
         center = jnp.mean(X, axis=0)
         Y = center + jnp.exp(log_scale) * (X - center)
-        log_ratio = 3 * (X.shape[0] - 1) * log_scale - (energy(Y) - energy(X)) / kT
-        log_ratio = jnp.where(jnp.isfinite(log_ratio), log_ratio, -jnp.inf)
-        accepted = jnp.log(jax.random.uniform(key_accept, (), X.dtype)) < log_ratio
+        accepted = accepts(3 * (X.shape[0] - 1) * log_scale - (energy(Y) - energy(X)) / kT, key_accept)
         if allowed is not None:
             accepted = accepted & allowed(Y)
         return jnp.where(accepted, Y, X), accepted

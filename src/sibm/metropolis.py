@@ -29,16 +29,23 @@ from sibm.mesh import vertex_colouring
 
 def slip_classes(system: ImmersedSystem) -> np.ndarray:
     """(classes, points) 0/1 masks, every point in exactly one: the colour classes of the
-    membrane's vertices (:func:`sibm.mesh.vertex_colouring`), the solutes joined to the smallest
-    (one class of them without a membrane)."""
+    membrane's vertices (:func:`sibm.mesh.vertex_colouring`), with the solutes dealt out over them
+    in turn, so that no one test holds them all (one class of solutes without a membrane)."""
     n_v, n_p = system.n_membrane, system.n_solutes
     if not n_v:
         return np.ones((1, n_p))
     colour = vertex_colouring(system.mesh)
     masks = np.zeros((colour.max() + 1, n_v + n_p))
     masks[colour, np.arange(n_v)] = 1.0
-    masks[np.argmin(masks.sum(axis=1)), n_v:] = 1.0
+    masks[np.arange(n_p) % masks.shape[0], n_v + np.arange(n_p)] = 1.0
     return masks
+
+
+def accepts(log_ratio, key):
+    """The Metropolis–Hastings test: whether log u < ``log_ratio`` for u uniform on (0, 1); a
+    non-finite ratio (a proposal whose energy overflowed) is rejected."""
+    log_ratio = jnp.where(jnp.isfinite(log_ratio), log_ratio, -jnp.inf)
+    return jnp.log(jax.random.uniform(key, (), jnp.float64)) < log_ratio
 
 
 def proposal(system: ImmersedSystem, kT: float, dt: float, X, gradient, mask, draw, energy_and_gradient):
@@ -46,14 +53,16 @@ def proposal(system: ImmersedSystem, kT: float, dt: float, X, gradient, mask, dr
     standard normal ``draw``: Y = X + δt Υ⁻¹(X)F(X) + √(2k_BTδt Υ⁻¹(X)) 𝒩 on the movers (F = −∇Ẽ,
     ``gradient`` = ∇Ẽ(X)). Returns Y, Ẽ(Y), ∇Ẽ(Y), log q(Y→X) − log q(X→Y), and the draw that
     proposes X from Y (module docstring: Υ⁻¹ of the movers is the same at Y)."""
+    movers = mask[:, None] > 0
+    on_movers = lambda v: jnp.where(movers, v, 0.0)  # noqa: E731  (a non-mover's NaN stays out)
     apply, noise = system.slip_operators(X)
     variance = 2.0 * kT * dt * system.mobility[:, None]
-    forward = mask[:, None] * noise(draw, 2.0 * kT * dt)
-    move = mask[:, None] * apply(-gradient, dt) + forward
+    forward = on_movers(noise(draw, 2.0 * kT * dt))
+    move = on_movers(apply(-gradient, dt)) + forward
     Y = X + move
     energy_Y, gradient_Y = energy_and_gradient(Y)
     apply_Y, _ = system.slip_operators(Y)
-    reverse = -move - mask[:, None] * apply_Y(-gradient_Y, dt)  # the noise that takes Y back to X
+    reverse = -move - on_movers(apply_Y(-gradient_Y, dt))  # the noise that takes Y back to X
     log_q_ratio = -0.5 * jnp.sum((reverse ** 2 - forward ** 2) / variance)
     return Y, energy_Y, gradient_Y, log_q_ratio, reverse / jnp.sqrt(variance)
 
@@ -64,7 +73,7 @@ def class_move(system: ImmersedSystem, kT: float, dt: float, X, energy, gradient
     key_draw, key_test = jax.random.split(key)
     Y, energy_Y, gradient_Y, log_q_ratio, _ = proposal(
         system, kT, dt, X, gradient, mask, jax.random.normal(key_draw, X.shape), energy_and_gradient)
-    accepted = jnp.log(jax.random.uniform(key_test)) < -(energy_Y - energy) / kT + log_q_ratio
+    accepted = accepts(-(energy_Y - energy) / kT + log_q_ratio, key_test)
     pick = lambda a, b: jnp.where(accepted, a, b)  # noqa: E731
     return pick(Y, X), pick(energy_Y, energy), pick(gradient_Y, gradient), accepted
 
