@@ -45,9 +45,19 @@ def _assert_same_equilibrium(dynamic, reference, series=("radius", "energy_tensi
 
 
 @pytest.fixture(scope="module")
-def small_reference(tmp_path_factory):
-    """5000 Monte Carlo moves of SMALL, shared by the tests of both schemes."""
-    return _monte_carlo(tmp_path_factory.mktemp("small_mc"), SMALL, 5000)
+def small_monte_carlo(tmp_path_factory):
+    """(equilibrated series, final positions) of 5000 Monte Carlo moves of SMALL, shared by the
+    tests of all schemes."""
+    import numpy as np
+
+    folder = tmp_path_factory.mktemp("small_mc")
+    series = _monte_carlo(folder, SMALL, 5000)
+    return series, np.load(folder / "mc" / "checkpoint.npz")["X"]
+
+
+@pytest.fixture(scope="module")
+def small_reference(small_monte_carlo):
+    return small_monte_carlo[0]
 
 
 def test_small_vesicle_samples_the_monte_carlo_equilibrium(tmp_path, small_reference):
@@ -173,27 +183,32 @@ def test_the_metropolis_class_move_keeps_its_lines_and_forms_the_metropolis_hast
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("slip, substeps", [("isotropic", 40), ("normal", 20)])
-def test_the_metropolis_adjusted_slip_substeps_alone_sample_the_monte_carlo_equilibrium(small_reference, slip,
-                                                                                      substeps):
-    """examples/multirate_slip_alone.py --metropolis on SMALL, 2000 ns from the icosphere (the
-    first 200 dropped): the shear and bending energies within 3 SE of the Monte Carlo reference
-    (measured against 20 000 moves, seed 1: isotropic, 40 substeps, acceptance 0.81, shear z =
-    +0.25, bending −1.17; normal, 20 substeps, acceptance 0.93, shear −1.18, bending −0.35; 40–60 s
-    each). Without the proposal ratio q(Y→X)/q(X→Y) the isotropic run's acceptance fell to 0.09
-    and its shear energy to 28.4 ± 0.2 against 50.5 k_BT."""
+@pytest.mark.parametrize("slip, substeps, ns", [("isotropic", 40, 2000), ("normal", 20, 3000)])
+def test_the_metropolis_adjusted_slip_substeps_alone_sample_the_monte_carlo_equilibrium(small_monte_carlo, slip,
+                                                                                      substeps, ns):
+    """examples/multirate_slip_alone.py --metropolis on SMALL from the Monte Carlo reference's
+    last state (the first 200 ns dropped): the shear and bending energies within 3 SE of it.
+    Measured from the last state of a 20 000-move chain and against it, seed 1: isotropic, 40
+    substeps, acceptance 0.79, shear z = −0.51, bending −0.60; normal, 20 substeps, acceptance
+    0.94, shear 52.6 ± 1.0 against 50.5 k_BT (z = +2.0; its 300-ns block means span 48.1–57.7),
+    bending +0.4 (65 and 60 s). Normal slip moves the in-plane modes only through the normals'
+    tilt, so slowly that from the icosphere (shear energy 0) 2000 ns read z = −2.6 (seed 1), with
+    a shear energy still rising over 3000 ns with seed 2: hence the equilibrium start. Without the proposal
+    ratio q(Y→X)/q(X→Y) the isotropic run's acceptance fell to 0.09 and its shear energy to 28.4 ±
+    0.2 k_BT."""
     from sibm.builder import build
 
+    reference, X_mc = small_monte_carlo
     example = _slip_alone_example()
     data = {section: dict(values) for section, values in SMALL.items()}
     data["membrane"]["slip"] = slip
     data["time"].update(scheme="multirate", dt=1.0, slip_noise="independent")
     sim = build(parse_config(data))
-    records, n, acceptance = example.metropolis_slip(sim, sim.X0, 2000, seed=1, substeps=substeps)
+    records, n, acceptance = example.metropolis_slip(sim, X_mc, ns, seed=1, substeps=substeps)
     assert n == substeps and 0.5 < acceptance < 1
     names = [term.name for term in sim.system.terms]
     for name in ("shear", "bending"):
-        c = compare(records[200:, names.index(name)], small_reference[f"energy_{name}"] / sim.fluid.kT)
+        c = compare(records[200:, names.index(name)], reference[f"energy_{name}"] / sim.fluid.kT)
         assert abs(c.z) < 3 and c.ks.p_value > 0.01, (name, c)
 
 

@@ -181,8 +181,11 @@ class MultirateConfig(_Section):
                                   "solutes with one of them) in turn, with fresh noise: the slip part alone then "
                                   "keeps the Gibbs law exactly at any substep, and a rejected class stands still "
                                   "(docs/multirate.md, \"Metropolis-adjusted slip substeps\"); the time series "
-                                  "slip_acceptance holds each step's accepted fraction; costs one energy "
-                                  "gradient per class and substep; experimental")
+                                  "slip_acceptance holds each step's accepted fraction, and `sibm check` its mean "
+                                  "over the probe; costs one energy gradient per class and substep; fewer "
+                                  "multirate.slip_substeps than the default keep the statics exact and lower the "
+                                  "acceptance (74 instead of 298 on the 2562-vertex stiff vesicle: 0.91); "
+                                  "experimental")
 
 
 class OutputConfig(_Section):
