@@ -18,6 +18,7 @@ from sibm.coupling import make_stencil
 from sibm.grid import in_K, unique_mode_mask
 from sibm.integrator import SLIP_RATE_STEP, MultirateStepper, advance
 from sibm.mesh import vertex_normals
+from sibm.metropolis import predicted_acceptance, substeps_for_acceptance
 from sibm.run import DivergenceError
 from sibm.solutes import neighbour_lists_hold
 from sibm.stability import fastest_slip_rate
@@ -164,10 +165,33 @@ def test_check_reports_the_substeps_rate_and_refuses_too_few_substeps(capsys):
     out = capsys.readouterr().out
     assert "multirate: Metropolis-adjusted slip substeps: acceptance " in out and "LOW" not in out, out
     assert main(["check", str(TINY), *metropolis]) == 0
-    assert ": LOW, below 0.5: rejected classes stand still" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert ": LOW, below 0.5: rejected classes stand still" in out, out
+    suggested = int(out.split("acceptance 0.9 needs about ")[1].split()[0])
+    assert 24 < suggested < 200, out  # about 74 from 0.48 (0.887 measured there at 76 over 20 steps)
     assert main(["check", str(TINY), *metropolis, "--set", "multirate.slip_substeps=2"]) == EXIT_UNSTABLE
     out = capsys.readouterr().out
     assert "proposals overshoot and are rejected" in out and ": FROZEN, below 0.05" in out, out
+
+
+def test_the_dt_cubed_law_of_the_acceptance_has_its_exact_values_and_inverse():
+    """2Φ(−σ/2) with σ ∝ (substeps)^{-3/2}: σ = 2 gives 2Φ(−1) = 0.317311, and 4× the substeps
+    σ = 1/4, 2Φ(−1/8) = 0.9005236 (math.erfc); the inverse is the fewest substeps that reach the target."""
+    a = 0.31731050786291415  # 2Φ(−1)
+    assert predicted_acceptance(10, a, 10) == pytest.approx(a, rel=1e-12)
+    assert predicted_acceptance(10, a, 40) == pytest.approx(0.9005235503397742, rel=1e-10)
+    assert predicted_acceptance(40, 0.9005235503397742, 10) == pytest.approx(a, rel=1e-10)
+    assert substeps_for_acceptance(10, a, 0.9005235503397742) == 40
+    for n0, a0, target in [(20, 0.40, 0.9), (24, 0.48, 0.9), (74, 0.91, 0.5), (5, 0.999, 0.9)]:
+        n = substeps_for_acceptance(n0, a0, target)
+        assert predicted_acceptance(n0, a0, n) >= target
+        assert n == 1 or predicted_acceptance(n0, a0, n - 1) < target
+    assert substeps_for_acceptance(20, 0.40, 0.9) == 72  # 0.906 predicted at 74, 0.91 measured (docs/multirate.md)
+    for bad in (0.0, 1.0, 1.2):
+        with pytest.raises(ValueError, match="holds only for 0 < acceptance < 1"):
+            substeps_for_acceptance(20, bad, 0.9)
+        with pytest.raises(ValueError, match="target acceptance"):
+            substeps_for_acceptance(20, 0.5, bad)
 
 
 @pytest.mark.parametrize("slip", ["isotropic", "normal"])

@@ -220,8 +220,54 @@ def test_a_run_started_from_another_folder_is_the_run_with_that_folders_position
     assert int(io.load_checkpoint(tmp_path / "from")["step"]) == 30
 
 
+def test_a_run_started_from_a_state_file_is_the_run_started_from_its_folder(tmp_path, monkeypatch, capsys):
+    """`sibm export-state A a.npz` keeps A's positions, config and step (not its fluid), and
+    `sibm run --from a.npz` is bit for bit the run `--from A`, after A is gone too."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(TINY), "--out", "a", "--quiet", "--set", "time.steps=10", "--set", "seed=7"]) == 0
+    assert main(["run", str(TINY), "--out", "from_folder", "--from", "a", "--quiet", "--set", "time.steps=20"]) == 0
+    capsys.readouterr()
+    assert main(["export-state", "a", "a.npz"]) == 0
+    assert "a.npz: the positions of 5 points at step 10 of a" in capsys.readouterr().out
+    state = io.load_state(tmp_path / "a.npz")
+    checkpoint = io.load_checkpoint(tmp_path / "a")
+    assert sorted(state) == sorted(io.STATE_KEYS)
+    np.testing.assert_array_equal(state["X"], checkpoint["X"])
+    assert str(state["config"]) == str(checkpoint["config"]) and int(state["step"]) == 10
+    shutil.copy(tmp_path / "a" / io.CHECKPOINT, tmp_path / "checkpoint.npz")  # a checkpoint file is one too
+    shutil.rmtree(tmp_path / "a")
+    for name, source in (("from_file", "a.npz"), ("from_checkpoint", "checkpoint.npz")):
+        assert main(["run", str(TINY), "--out", name, "--from", source, "--quiet", "--set", "time.steps=20"]) == 0
+        a, b = io.read_trajectory(tmp_path / "from_folder"), io.read_trajectory(tmp_path / name)
+        for part in (0, 1):
+            for key in a[part]:
+                np.testing.assert_array_equal(a[part][key], b[part][key], err_msg=f"{name}: {key}")
+
+
+def test_a_state_file_that_does_not_fit_or_load_is_refused(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(TINY), "--out", "a", "--quiet", "--set", "time.steps=10"]) == 0
+    assert main(["export-state", "a", "a.npz"]) == 0
+    assert main(["export-state", "a", "a.npy"]) == 2
+    assert "'a.npy': a state file is written as .npz" in capsys.readouterr().err
+    assert main(["export-state", "nowhere", "b.npz"]) == 2
+    assert "'nowhere': not a run folder (no config.toml)" in capsys.readouterr().err
+    new = ["run", str(TINY), "--out", "new", "--quiet"]
+    assert main([*new, "--from", "a.npz", "--set", "solutes.count=4"]) == 2
+    assert "its solutes.count = 5 differs from this run's 4" in capsys.readouterr().err
+    arrays = dict(np.load(tmp_path / "a.npz"))
+    arrays["X"] = arrays["X"] + 1.0  # the checksum no longer matches
+    np.savez(tmp_path / "tampered.npz", **arrays)
+    assert main([*new, "--from", "tampered.npz"]) == 2
+    assert "tampered.npz': not a state file that loads" in (err := capsys.readouterr().err) and "checksum mismatch" in err, err
+    (tmp_path / "junk.npz").write_text("not an archive")
+    assert main([*new, "--from", "junk.npz"]) == 2
+    assert "junk.npz': not a state file that loads" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
+
+
 @pytest.mark.parametrize("source, overrides, message", [
-    ("missing", [], "not a run folder (no config.toml)"),
+    ("missing", [], "neither a state file nor a run folder (no config.toml)"),
     ("run", ["solutes.count=4"], "its solutes.count = 5 differs from this run's 4"),
     ("run", ["grid.L=70.0"], "its grid.L = 62.5 differs from this run's 70.0"),
     ("batch", [], "a batch of 2 replicas; name one of its replica folders"),

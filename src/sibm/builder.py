@@ -4,6 +4,7 @@ positions, the observers of the time series and the run guard. ``sibm run``, ``c
 and ``theory`` all read the physics from here, so nothing is derived twice.
 """
 
+import tomllib
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -188,16 +189,24 @@ which (mesh vertices, then solutes) and the periodic box its positions live in."
 
 
 def start_positions(cfg: RunConfig) -> np.ndarray:
-    """The positions in the newest checkpoint generation of the run folder ``run.start_from`` that
-    passes its checksum, after checking that folder's config.toml agrees with ``cfg`` on
-    :data:`START_KEYS`. Only the positions are taken: in the Gibbs distribution of the SIBM the
-    fluid velocity is independent of them, so a fluid drawn from its equilibrium completes an
-    equilibrium start (a Monte Carlo state, for instance)."""
-    folder = Path(cfg.run.start_from)
-    where = f"run.start_from = {str(folder)!r}"
-    if not (folder / io.CONFIG).is_file():
-        raise ConfigError(f"{where}: not a run folder (no {io.CONFIG})")
-    source = load_config(folder / io.CONFIG)
+    """The positions of ``run.start_from``: a run folder's newest checkpoint generation that passes
+    its checksum, or a state file (``sibm export-state``, :func:`sibm.io.save_state`), after checking
+    that the run which wrote them agrees with ``cfg`` on :data:`START_KEYS`. Only the positions are
+    taken: in the Gibbs distribution of the SIBM the fluid velocity is independent of them, so a
+    fluid drawn from its equilibrium completes an equilibrium start (a Monte Carlo state, for
+    instance)."""
+    path = Path(cfg.run.start_from)
+    where = f"run.start_from = {str(path)!r}"
+    try:
+        if path.is_file():
+            arrays = io.load_state(path)
+            source = parse_config(tomllib.loads(str(arrays["config"])))
+        elif (path / io.CONFIG).is_file():
+            source, arrays = load_config(path / io.CONFIG), None
+        else:
+            raise ConfigError(f"{where}: neither a state file nor a run folder (no {io.CONFIG})")
+    except io.FolderError as error:
+        raise ConfigError(f"run.start_from: {error}") from None  # the error names the file
     if source.run.replicas > 1:
         raise ConfigError(f"{where}: a batch of {source.run.replicas} replicas; name one of its replica folders")
     for name in START_KEYS:
@@ -207,11 +216,12 @@ def start_positions(cfg: RunConfig) -> np.ndarray:
         ours, theirs = getattr(getattr(cfg, section), key), getattr(getattr(source, section), key)
         if ours != theirs:
             raise ConfigError(f"{where}: its {name} = {theirs!r} differs from this run's {ours!r}")
-    try:
-        X = io.load_checkpoint(folder)["X"]
-    except io.FolderError as error:
-        raise ConfigError(f"run.start_from: {error}") from None  # the error names the folder
-    return X
+    if arrays is None:
+        try:
+            arrays = io.load_checkpoint(path)
+        except io.FolderError as error:
+            raise ConfigError(f"run.start_from: {error}") from None  # the error names the folder
+    return arrays["X"]
 
 
 def _replica_key(cfg: RunConfig):

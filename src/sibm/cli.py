@@ -48,6 +48,22 @@ def _resume(args):
     return EXIT_CODES[runfolder.resume(Path(args.dir), args.steps, quiet=args.quiet).value]
 
 
+def _export_state(args):
+    """Write FOLDER's newest checkpoint's positions, config and step to a small state file."""
+    from sibm import io
+
+    folder, path = Path(args.dir), Path(args.file)
+    if not (folder / io.CONFIG).is_file():
+        raise ConfigError(f"{str(folder)!r}: not a run folder (no {io.CONFIG})")
+    if path.suffix != ".npz":
+        raise ConfigError(f"{str(path)!r}: a state file is written as .npz (numpy's archive); name it FILE.npz")
+    checkpoint = io.load_checkpoint(folder, report=lambda message: print(f"sibm: {message}", file=sys.stderr))
+    io.save_state(path, checkpoint)
+    print(f"{path}: the positions of {len(checkpoint['X'])} points at step {int(checkpoint['step'])} of {folder} "
+          f"({path.stat().st_size / 1024:.0f} KiB); start a run from it with sibm run CONFIG --from {path}")
+    return EXIT_OK
+
+
 def _status(args):
     """Where a run, a batch or a sweep stands: each run folder's state, step and simulated time."""
     import json
@@ -250,6 +266,12 @@ METROPOLIS_LOW_ACCEPTANCE, METROPOLIS_FROZEN_ACCEPTANCE = 0.5, 0.05
 ``sibm check`` warns (the statics stay exact, but a class stands still in half its substeps);
 below the second it fails: the slip barely moves."""
 
+METROPOLIS_SUGGESTED_ACCEPTANCE = 0.9
+"""The acceptance for which ``sibm check`` names a number of substeps (the δt³ law,
+:func:`sibm.metropolis.substeps_for_acceptance`): the slip then runs about a tenth slower than
+unadjusted, and on the 2562-vertex vesicle it costs about what the shipped rule's substeps do
+(docs/multirate.md)."""
+
 
 def _check_implicit(sim, state, probe_steps: int) -> int:
     """The stiffness the implicit step absorbs (the explicit limit), its eigenvalue margins at the
@@ -377,6 +399,12 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
             else f": FROZEN, below {METROPOLIS_FROZEN_ACCEPTANCE:g}: the slip barely moves")
         print(f"multirate: Metropolis-adjusted slip substeps: acceptance {mean:.3g} (lowest step {np.min(accepted):.3g}) "
               f"over the probe{verdict}" + (" (raise multirate.slip_substeps)" if verdict else ""))
+        if 0.0 < mean < 1.0:
+            from sibm.metropolis import substeps_for_acceptance
+            n = substeps_for_acceptance(st.slip_substeps, mean, METROPOLIS_SUGGESTED_ACCEPTANCE)
+            print(f"multirate: if the log-ratio's variance grows as dt^3 (docs/multirate.md), acceptance "
+                  f"{METROPOLIS_SUGGESTED_ACCEPTANCE:g} needs about {n} substeps (multirate.slip_substeps = {n}; "
+                  f"now {st.slip_substeps})")
     stable = rate(f"after a thermal probe of {probe_steps} steps", result.state.X) and stable and moving
     return EXIT_OK if stable else EXIT_UNSTABLE
 
@@ -688,8 +716,9 @@ def parser():
     q = sub.add_parser("run", help="run a configuration into a run folder")
     common(q)
     q.add_argument("--out", help="run folder (default runs/<config name>)")
-    q.add_argument("--from", dest="start_from", metavar="FOLDER", help="start from the positions of this run folder's "
-                   "newest checkpoint, for instance a Monte Carlo run's (run.start_from)")
+    q.add_argument("--from", dest="start_from", metavar="FOLDER|FILE", help="start from the positions of this run "
+                   "folder's newest checkpoint, for instance a Monte Carlo run's, or of a state file from sibm "
+                   "export-state (run.start_from)")
     q.add_argument("--replicas", type=int, metavar="K", help="K independent copies as one batched program "
                    "(sets run.replicas; one run folder each under --out, and ensemble.json)")
     q.set_defaults(func=_run)
@@ -704,6 +733,11 @@ def parser():
     common(q, config=False)
     cluster_options(q)
     q.set_defaults(func=_resume)
+    q = sub.add_parser("export-state", help="write a run folder's newest positions to a small file that sibm run "
+                       "--from takes (24 bytes per point, without the checkpoint's fluid: to keep or carry a run's state)")
+    q.add_argument("dir", help="run folder")
+    q.add_argument("file", help="the state file to write, FILE.npz")
+    q.set_defaults(func=_export_state)
     q = sub.add_parser("status", help="where a run, a batch or a sweep stands (read only; a running one may be inspected)")
     q.add_argument("dir", help="run folder, batch folder or sweep folder")
     q.add_argument("--json", action="store_true", help="print one JSON object (fraction_done and one entry per run)")

@@ -204,7 +204,8 @@ class ReplicaConfig(_Section):
                                            "in each replica's config.toml): its key is fold_in(key(seed), index) and "
                                            "its initial solutes are drawn with default_rng([seed, index])")
     start_from: Optional[str] = Field(None, description="a run folder whose newest checkpoint's positions (membrane "
-                                      "and solutes) are this run's initial positions (`sibm run --from FOLDER`); the "
+                                      "and solutes) are this run's initial positions (`sibm run --from FOLDER`), or a "
+                                      "state file of them (`sibm export-state`); the "
                                       "fluid starts as fluid.start says, the step defaults come from the config's "
                                       "geometry; a relative path is taken from the config file's folder (docs/output.md)")
 

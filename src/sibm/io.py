@@ -196,6 +196,32 @@ def load_checkpoint(folder: Path, report=None) -> dict:
     raise FolderError(f"{str(folder)!r}: no checkpoint that loads ({'; '.join(problems) or 'none written'})")
 
 
+STATE_KEYS = ("X", "config", "step")
+"""What a state file (``sibm export-state``) keeps of a checkpoint: the positions, the TOML text of
+the run that wrote them and its step; the fluid is left out (a run started from it draws its own)."""
+
+
+def save_state(path: Path, checkpoint: dict):
+    """Write the :data:`STATE_KEYS` of ``checkpoint`` with their SHA-256 checksum atomically to
+    ``path``: a file of 3·8 bytes per point that ``run.start_from`` takes in place of a folder."""
+    arrays = {k: np.asarray(checkpoint[k]) for k in STATE_KEYS}
+    data = {**arrays, "checksum": np.asarray(_checksum(arrays))}
+    atomic_write_bytes(Path(path), lambda f: np.savez_compressed(f, **data))
+
+
+def load_state(path: Path) -> dict:
+    """The arrays of a state file (or of a checkpoint file, which holds them too) after its
+    checksum; raises :class:`FolderError` naming the file when it does not load or lacks a key."""
+    try:
+        arrays = _load_verified(Path(path))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+        raise FolderError(f"{str(path)!r}: not a state file that loads ({error or type(error).__name__})") from None
+    missing = [k for k in STATE_KEYS if k not in arrays]
+    if missing:
+        raise FolderError(f"{str(path)!r}: not a state file (no {', '.join(missing)})")
+    return arrays
+
+
 class FolderLock:
     """An exclusive advisory lock on a run folder for the life of a run (``flock`` on .lock, released
     by the OS when the process dies, so a killed run's folder resumes without clean-up)."""

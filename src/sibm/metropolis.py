@@ -19,6 +19,8 @@ respect to the Gibbs law on each set of states that share the non-movers' positi
 movers' coordinates across their lines.
 """
 
+from statistics import NormalDist
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -100,3 +102,28 @@ def substeps(system: ImmersedSystem, kT: float, dt: float, X, keys, masks, t):
     start = (X, *energy_and_gradient(X), jnp.asarray(0, jnp.int64), jnp.zeros_like(X))
     (X, _, _, accepted, F_sum), _ = jax.lax.scan(substep, start, keys)
     return X, F_sum, accepted
+
+
+
+def _log_ratio_spread(acceptance: float, what: str) -> float:
+    """σ with 2Φ(−σ/2) = ``acceptance``: the standard deviation of a Gaussian log-ratio of mean
+    −σ²/2 whose Metropolis–Hastings test accepts that fraction."""
+    if not 0.0 < acceptance < 1.0:
+        raise ValueError(f"{what} {acceptance!r}: the δt³ law holds only for 0 < acceptance < 1")
+    return -2.0 * NormalDist().inv_cdf(acceptance / 2.0)
+
+
+def predicted_acceptance(substeps: int, acceptance: float, other_substeps: int) -> float:
+    """The mean acceptance at ``other_substeps`` substeps per step from ``acceptance`` measured at
+    ``substeps``, if the log-ratio of a class move is Gaussian with mean −σ²/2 and variance σ² ∝
+    δt³ (MALA over a smooth energy; Roberts and Rosenthal 1998): acceptance 2Φ(−σ/2), σ scaling
+    as (substeps/other_substeps)^{3/2}."""
+    sigma = _log_ratio_spread(acceptance, "acceptance") * (substeps / other_substeps) ** 1.5
+    return 2.0 * NormalDist().cdf(-sigma / 2.0)
+
+
+def substeps_for_acceptance(substeps: int, acceptance: float, target: float) -> int:
+    """The fewest substeps per step (at least 1) whose :func:`predicted_acceptance` from
+    ``acceptance`` measured at ``substeps`` reaches ``target``."""
+    ratio = _log_ratio_spread(acceptance, "acceptance") / _log_ratio_spread(target, "target acceptance")
+    return max(1, int(np.ceil(substeps * ratio ** (2.0 / 3.0) * (1.0 - 1e-12))))
