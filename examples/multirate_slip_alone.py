@@ -110,7 +110,8 @@ def main(argv=None):
     parser.add_argument("--reference-after", type=float, default=0.0, help="ns (or moves) of the reference to skip")
     args = parser.parse_args(argv)
     try:
-        cfg = load_config(args.config, args.overrides + ["time.scheme=multirate"])
+        cfg = load_config(args.config, args.overrides + ["time.scheme=multirate"]
+                          + (["multirate.slip_metropolis=true"] if args.metropolis else []))  # its default substeps
         if args.start_from is not None:
             cfg.run.start_from = str(Path(args.start_from).resolve())  # as `sibm run --from`
         sim = build(cfg)

@@ -3,6 +3,7 @@ where the explicit step diverges, the fluid's temperature under it, the automati
 substeps, the config's checks, and resume bit for bit."""
 
 import importlib.util
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,10 +19,11 @@ from sibm.coupling import make_stencil
 from sibm.grid import in_K, unique_mode_mask
 from sibm.integrator import SLIP_RATE_STEP, MultirateStepper, advance
 from sibm.mesh import vertex_normals
-from sibm.metropolis import predicted_acceptance, substeps_for_acceptance
+from sibm import metropolis
+from sibm.metropolis import predicted_acceptance, predicted_slip_acceptance, substeps_for_acceptance
 from sibm.run import DivergenceError
 from sibm.solutes import neighbour_lists_hold
-from sibm.stability import fastest_slip_rate
+from sibm.stability import _class_cube_samples, class_cubed_traces, fastest_slip_rate
 from sibm.statistics import mean_stderr
 
 from test_cli import TINY
@@ -67,6 +69,7 @@ def test_quadratic_energy_has_its_exact_law_at_a_step_the_explicit_scheme_cannot
     step flies apart here: test_implicit.)"""
     data = _stiff_dimers("multirate").model_dump()
     data["multirate"]["slip_metropolis"] = slip_metropolis
+    data["multirate"]["slip_substeps"] = 24  # the unadjusted rule's; acceptance 0.48 with Metropolis
     sim, rec = _dimer_records(parse_config(data), 4000)
     kT = sim.config.kT
     r2 = mean_stderr(rec["r2"][200:].mean(axis=1) * K_STIFF / (3 * kT))
@@ -157,18 +160,20 @@ def test_check_reports_the_substeps_rate_and_refuses_too_few_substeps(capsys):
     # 2 substeps: δt μ = 11.5, beyond the explicit substeps' limit 2
     assert main(["check", str(TINY), *stiff, "--set", "multirate.slip_substeps=2"]) == EXIT_UNSTABLE
     assert "UNSTABLE: at or above 2 (raise multirate.slip_substeps)" in capsys.readouterr().out
-    # Metropolis-adjusted: the acceptance over the probe, 0.48 at the default 24 substeps (δt μ =
-    # 0.96, six stiff coordinates in one test), none at 2, where the proposals overshoot: the
-    # step does not diverge, but the slip stands still, and the check fails
+    # Metropolis-adjusted: the acceptance predicted and over the probe; the automatic 84 substeps
+    # aim at 0.9; 0.48 at 24 (δt μ = 0.96, six stiff coordinates in one test), none at 2, where
+    # the proposals overshoot: the step does not diverge, but the slip stands still, and the check fails
     metropolis = [*stiff, "--set", "multirate.slip_metropolis=true"]
-    assert main(["check", str(TINY), *metropolis, "--set", "multirate.slip_substeps=96"]) == 0
-    out = capsys.readouterr().out
-    assert "multirate: Metropolis-adjusted slip substeps: acceptance " in out and "LOW" not in out, out
     assert main(["check", str(TINY), *metropolis]) == 0
+    out = capsys.readouterr().out
+    assert "and 84 slip substeps" in out and "over 1 class: acceptance 0.902 predicted at the initial" in out, out
+    assert "multirate: Metropolis-adjusted slip substeps: acceptance " in out and "LOW" not in out, out
+    assert "needs about" not in out, out  # the rule chose them
+    assert main(["check", str(TINY), *metropolis, "--set", "multirate.slip_substeps=24"]) == 0
     out = capsys.readouterr().out
     assert ": LOW, below 0.5: rejected classes stand still" in out, out
     suggested = int(out.split("acceptance 0.9 needs about ")[1].split()[0])
-    assert 24 < suggested < 200, out  # about 74 from 0.48 (0.887 measured there at 76 over 20 steps)
+    assert suggested % 2 == 0 and 24 < suggested < 200, out  # 74 from 0.50 (0.887 measured at 76 over 20 steps)
     assert main(["check", str(TINY), *metropolis, "--set", "multirate.slip_substeps=2"]) == EXIT_UNSTABLE
     out = capsys.readouterr().out
     assert "proposals overshoot and are rejected" in out and ": FROZEN, below 0.05" in out, out
@@ -194,10 +199,9 @@ def test_the_dt_cubed_law_of_the_acceptance_has_its_exact_values_and_inverse():
             substeps_for_acceptance(20, 0.5, bad)
 
 
-@pytest.mark.parametrize("slip", ["isotropic", "normal"])
-def test_fastest_slip_rate_is_the_largest_eigenvalue_of_the_slip_mobility_times_the_hessian(slip):
-    """Against the dense Υ⁻¹H on a rough 12-vertex membrane with Table 2's κ_s, Υ⁻¹ = (1/γ) n nᵀ
-    per vertex for normal slip (the normals at the rough positions); ARPACK as for a real vesicle."""
+def _rough_twelve_vertex_membrane(slip):
+    """(sim, X, H, Υ⁻¹): a 12-vertex membrane with Table 2's κ_s roughened by 0.5 nm, its dense
+    Hessian and slip mobility, Υ⁻¹ = (1/γ) n nᵀ per vertex for normal slip (the normals at X)."""
     config = parse_config({"grid": {"N": 8, "L": 100.0}, "time": {"scheme": "multirate", "steps": 10},
                            "membrane": {"enabled": True, "subdivisions": 0, "radius": 20.0, "kappa_s": 2.6e8,
                                         "kappa_b": 5e7, "slip": slip, "gamma": 5e6},
@@ -212,6 +216,73 @@ def test_fastest_slip_rate_is_the_largest_eigenvalue_of_the_slip_mobility_times_
     mobility = np.zeros((X.size, X.size))
     for k, m in enumerate(np.asarray(sim.system.mobility)):
         mobility[3 * k:3 * k + 3, 3 * k:3 * k + 3] = m * blocks[min(k, len(blocks) - 1)]
+    return sim, X, hessian, mobility
+
+
+@pytest.mark.parametrize("slip", ["isotropic", "normal"])
+def test_class_cubed_traces_are_those_of_the_dense_class_blocks(slip):
+    """tr(A_c³), A_c = P_c B H B P_c with B = (Υ⁻¹)^½ (a projection times 1/√γ), against the
+    dense blocks of the rough 12-vertex membrane: exact on the dense path, and Hutchinson's
+    estimate within 4 of its standard errors."""
+    sim, X, hessian, mobility = _rough_twelve_vertex_membrane(slip)
+    m = float(sim.system.mobility[0])
+    assert np.all(np.asarray(sim.system.mobility) == m)
+    root = mobility / np.sqrt(m)  # B = √m P for the projections P = I or n nᵀ
+    masks = metropolis.slip_classes(sim.system)
+    assert len(masks) == 4 and np.all(masks.sum(axis=0) == 1)
+    exact = []
+    for mask in masks:
+        P = np.diag(np.repeat(mask, 3))
+        A = P @ root @ hessian @ root @ P
+        exact.append(np.trace(A @ A @ A))
+    np.testing.assert_allclose(root @ root, mobility, rtol=1e-12, atol=1e-20)
+    np.testing.assert_allclose(class_cubed_traces(sim.system, X, masks), exact, rtol=1e-8)
+    z = jax.random.rademacher(jax.random.key(5), (len(masks), 4000, X.size), jnp.float64)
+    samples = np.asarray(_class_cube_samples(sim.system, X, 0.0, jnp.asarray(masks), z))
+    se = samples.std(axis=1, ddof=1) / np.sqrt(samples.shape[1])
+    assert np.all(np.abs(samples.mean(axis=1) - exact) < 4 * se), (samples.mean(axis=1), exact, se)
+    estimate = class_cubed_traces(sim.system, X, masks, probes=4000, dense_below=0)
+    assert np.all(np.abs(estimate - exact) < 4 * se), (estimate, exact, se)
+
+
+def test_the_metropolis_substep_rule_reaches_its_predicted_acceptance_on_stiff_dimers():
+    """Eight zero-rest-length dimers, one class of 24 stiff coordinates of slip rate μ = 2K/γ:
+    tr(A³) = 24 μ³; the automatic n is the smallest even one predicted at 0.9 or above, and the
+    slip substeps alone, from equilibrium, accept that fraction within 3 standard errors."""
+    data = _stiff_dimers("multirate").model_dump()
+    data["multirate"]["slip_metropolis"] = True
+    sim = build(parse_config(data))
+    system, n, classes = sim.system.with_neighbour_lists(sim.X0), sim.stepper.slip_substeps, sim.stepper.slip_classes
+    mu = 2 * K_STIFF * float(sim.system.mobility[0])
+    traces = class_cubed_traces(system, sim.X0, classes)
+    np.testing.assert_allclose(traces, [24 * mu**3], rtol=1e-8)
+    predicted = predicted_slip_acceptance(traces, 1.0 / n)
+    assert n % 2 == 0 and predicted >= metropolis.TARGET_ACCEPTANCE > predicted_slip_acceptance(traces, 1.0 / (n - 2))
+    move = jax.jit(lambda X, keys: metropolis.substeps(system, sim.config.kT, 1.0 / n, X, keys, classes, 0.0))
+    X, key, accepted = jnp.asarray(sim.X0), jax.random.key(3), []
+    for block in range(41):  # the first, 500 substeps of 3.8 ns, relaxes the dimers (1/μ = 0.04 ns)
+        key, draw = jax.random.split(key)
+        X, _, count = move(X, jax.random.split(draw, 500))
+        accepted += [int(count) / 500] if block else []
+    measured = mean_stderr(np.array(accepted))
+    assert abs(measured.mean - predicted) < 3 * measured.stderr, (measured, predicted)  # 0.8995 ± 0.0025 vs 0.9003
+
+
+def test_the_acceptance_predicted_from_class_traces_has_its_exact_value():
+    """σ_c² = ½ δt³ tr(A_c³) and the mean of 2Φ(−σ_c/2) over the classes."""
+    traces, dt = [2.0 / 0.1**3, 0.5 / 0.1**3], 0.1  # σ = 1 and 1/2
+    exact = 0.5 * (math.erfc(0.5 / math.sqrt(2)) + math.erfc(0.25 / math.sqrt(2)))
+    assert predicted_slip_acceptance(traces, dt) == pytest.approx(exact, rel=1e-12)
+    assert predicted_slip_acceptance([0.0], dt) == 1.0  # no force: every proposal is exact
+    with pytest.raises(ValueError, match="needs them non-negative"):
+        predicted_slip_acceptance([1.0, -1.0], dt)
+
+
+@pytest.mark.parametrize("slip", ["isotropic", "normal"])
+def test_fastest_slip_rate_is_the_largest_eigenvalue_of_the_slip_mobility_times_the_hessian(slip):
+    """Against the dense Υ⁻¹H on a rough 12-vertex membrane with Table 2's κ_s, Υ⁻¹ = (1/γ) n nᵀ
+    per vertex for normal slip (the normals at the rough positions); ARPACK as for a real vesicle."""
+    sim, X, hessian, mobility = _rough_twelve_vertex_membrane(slip)
     exact = np.abs(np.linalg.eigvals(mobility @ hessian)).max()
     np.testing.assert_allclose(fastest_slip_rate(sim.system, X, tolerance=1e-10, dense_below=0), exact, rtol=1e-6)
     np.testing.assert_allclose(fastest_slip_rate(sim.system, X), exact, rtol=1e-8)  # dense

@@ -266,12 +266,6 @@ METROPOLIS_LOW_ACCEPTANCE, METROPOLIS_FROZEN_ACCEPTANCE = 0.5, 0.05
 ``sibm check`` warns (the statics stay exact, but a class stands still in half its substeps);
 below the second it fails: the slip barely moves."""
 
-METROPOLIS_SUGGESTED_ACCEPTANCE = 0.9
-"""The acceptance for which ``sibm check`` names a number of substeps (the δt³ law,
-:func:`sibm.metropolis.substeps_for_acceptance`): the slip then runs about a tenth slower than
-unadjusted, and on the 2562-vertex vesicle it costs about what the shipped rule's substeps do
-(docs/multirate.md)."""
-
 
 def _check_implicit(sim, state, probe_steps: int) -> int:
     """The stiffness the implicit step absorbs (the explicit limit), its eigenvalue margins at the
@@ -344,7 +338,21 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
              f"{corrections}{interpolation})" if st.fluid_solve else "the explicit fluid")
     print(f"multirate: {fluid} over dt = {st.dt:g} ns and {st.slip_substeps} slip substeps of {delta:g} ns; "
           f"the explicit step would need: {_rate_limit(explicit)}")
-    if st.system.slip == "normal" and mesh_finer_than_kernel(st.system, sim.X0, st.fluid.kernel_width):
+    def predicted(X):
+        from sibm.metropolis import predicted_slip_acceptance
+        from sibm.stability import class_cubed_traces
+
+        return predicted_slip_acceptance(class_cubed_traces(st.system, X, st.slip_classes), delta)
+
+    if st.slip_metropolis:
+        from sibm.metropolis import TARGET_ACCEPTANCE
+
+        how = (f"the automatic number aims at {TARGET_ACCEPTANCE:g}" if cfg.multirate.slip_substeps is None
+               else "multirate.slip_substeps is set")
+        classes = f"{len(st.slip_classes)} class{'es' if len(st.slip_classes) > 1 else ''}"
+        print(f"multirate: Metropolis-adjusted slip substeps over {classes}: acceptance "
+              f"{predicted(sim.X0):.3g} predicted at the initial configuration by the dt^3 law (docs/multirate.md); {how}")
+    elif st.system.slip == "normal" and mesh_finer_than_kernel(st.system, sim.X0, st.fluid.kernel_width):
         chosen = "the automatic number follows the isotropic rule"
         if cfg.multirate.slip_substeps is not None:
             rule = multirate_slip_substeps(st.system, sim.X0, st.dt, st.fluid.kernel_width)
@@ -398,12 +406,14 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
             f": LOW, below {METROPOLIS_LOW_ACCEPTANCE:g}: rejected classes stand still, which slows the slip" if moving
             else f": FROZEN, below {METROPOLIS_FROZEN_ACCEPTANCE:g}: the slip barely moves")
         print(f"multirate: Metropolis-adjusted slip substeps: acceptance {mean:.3g} (lowest step {np.min(accepted):.3g}) "
-              f"over the probe{verdict}" + (" (raise multirate.slip_substeps)" if verdict else ""))
-        if 0.0 < mean < 1.0:
-            from sibm.metropolis import substeps_for_acceptance
-            n = substeps_for_acceptance(st.slip_substeps, mean, METROPOLIS_SUGGESTED_ACCEPTANCE)
+              f"over the probe, {predicted(result.state.X):.3g} predicted where it ends{verdict}"
+              + (" (raise multirate.slip_substeps)" if verdict else ""))
+        if cfg.multirate.slip_substeps is not None and 0.0 < mean < 1.0:  # else the rule chose for the target
+            from sibm.metropolis import TARGET_ACCEPTANCE, substeps_for_acceptance
+            n = substeps_for_acceptance(st.slip_substeps, mean, TARGET_ACCEPTANCE)
+            n += n % 2  # even: the fluid acts at the middle substep
             print(f"multirate: if the log-ratio's variance grows as dt^3 (docs/multirate.md), acceptance "
-                  f"{METROPOLIS_SUGGESTED_ACCEPTANCE:g} needs about {n} substeps (multirate.slip_substeps = {n}; "
+                  f"{TARGET_ACCEPTANCE:g} needs about {n} substeps (multirate.slip_substeps = {n}; "
                   f"now {st.slip_substeps})")
     stable = rate(f"after a thermal probe of {probe_steps} steps", result.state.X) and stable and moving
     return EXIT_OK if stable else EXIT_UNSTABLE

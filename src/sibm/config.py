@@ -152,8 +152,10 @@ class MultirateConfig(_Section):
     slip_substeps: Optional[Int64] = Field(None, ge=2, le=100000, description="slip substeps per step, even; default: "
                                            "the fewest that keep δt μ ≤ 1 (isotropic slip) or ≤ 0.5 (normal slip) for the "
                                            "slip's fastest rate μ at the initial positions; normal slip on a mesh whose mean edge is "
-                                           "below the kernel width c takes the isotropic rule (docs/multirate.md); `sibm check` prints "
-                                           "the number and δt μ after a thermal probe")
+                                           "below the kernel width c takes the isotropic rule; with multirate.slip_metropolis "
+                                           "the fewest whose acceptance the δt³ law predicts at 0.9 or above at the initial "
+                                           "positions (docs/multirate.md); `sibm check` prints the number and δt μ after a "
+                                           "thermal probe")
     fluid_solve: Optional[bool] = Field(None, description="the fluid part of the step with the midpoint force of the "
                                         "linearized energy, solved by GMRES to implicit.tolerance in at most "
                                         "implicit.max_iterations iterations (docs/multirate.md); default: true for "
@@ -182,10 +184,9 @@ class MultirateConfig(_Section):
                                   "keeps the Gibbs law exactly at any substep, and a rejected class stands still "
                                   "(docs/multirate.md, \"Metropolis-adjusted slip substeps\"); the time series "
                                   "slip_acceptance holds each step's accepted fraction, and `sibm check` its mean "
-                                  "over the probe; costs one energy gradient per class and substep; fewer "
-                                  "multirate.slip_substeps than the default keep the statics exact and lower the "
-                                  "acceptance (74 instead of 298 on the 2562-vertex stiff vesicle: 0.91); "
-                                  "experimental")
+                                  "over the probe; costs one energy gradient per class and substep; the "
+                                  "default substeps aim at acceptance 0.9; fewer keep the statics exact and lower "
+                                  "the acceptance; experimental")
 
 
 class OutputConfig(_Section):

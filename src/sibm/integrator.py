@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm import metropolis
+from sibm.config import ConfigError
 from sibm.coupling import interpolate, make_stencil, spread
 from sibm.energy import ImmersedSystem
 from sibm.fluid import FluidCoefficients, draw_noise, fluid_coefficients, fluid_step, force_response
@@ -415,6 +416,29 @@ def multirate_slip_substeps(system: ImmersedSystem, X, dt: float, kernel_width: 
     return max(2, 2 * int(np.ceil(needed / 2)))
 
 
+def metropolis_slip_substeps(system: ImmersedSystem, X, dt: float, classes) -> int:
+    """The smallest even n (at least 2) whose Metropolis-adjusted class moves of δt = Δt/n have
+    :func:`sibm.metropolis.predicted_slip_acceptance` ≥ :data:`sibm.metropolis.TARGET_ACCEPTANCE`
+    at X, from :func:`sibm.stability.class_cubed_traces` of ``classes``: the acceptance falls
+    with δt³ tr(A_c³), so this number follows the class sizes and the energy's stiffness."""
+    from sibm.stability import class_cubed_traces
+
+    traces = class_cubed_traces(system, X, classes)
+    if not np.all(np.isfinite(traces) & (traces >= 0)):
+        raise ConfigError(f"multirate.slip_substeps: the Metropolis rule needs tr(A_c³) ≥ 0 for each class at the "
+                          f"initial positions, and they are {traces} (forces not finite there, or a Hessian far from "
+                          "positive on a class); give multirate.slip_substeps")
+    ok = lambda n: metropolis.predicted_slip_acceptance(traces, dt / n) >= metropolis.TARGET_ACCEPTANCE  # noqa: E731
+    high = 2
+    while not ok(high):
+        high *= 2
+    low = high // 2  # ok(high), and not ok(low) unless high = 2
+    while high - low > 2:
+        middle = 2 * ((low + high) // 4)
+        low, high = (low, middle) if ok(middle) else (middle, high)
+    return high
+
+
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class MultirateStepper(FluidSolveStepper):
@@ -458,16 +482,18 @@ class MultirateStepper(FluidSolveStepper):
                fluid_corrections: int = 0, midpoint_interpolation: Optional[bool] = None,
                slip_metropolis: bool = False):
         """The step at Δt = ``dt``; without ``slip_substeps``, :func:`multirate_slip_substeps` at
-        ``X`` (required then); ``fluid_solve`` by default for normal slip, and for a mesh finer
-        than the kernel at ``X`` (:func:`mesh_finer_than_kernel`; as ``RunConfig.solves``);
-        ``midpoint_interpolation`` (:class:`FluidSolveStepper`) by default where the fluid is solved
-        on a mesh finer than the kernel; ``slip_metropolis`` needs thermal fluctuations."""
+        ``X`` (required then), or with ``slip_metropolis`` :func:`metropolis_slip_substeps`;
+        ``fluid_solve`` by default for normal slip, and for a mesh finer than the kernel at ``X``
+        (:func:`mesh_finer_than_kernel`; as ``RunConfig.solves``); ``midpoint_interpolation``
+        (:class:`FluidSolveStepper`) by default where the fluid is solved on a mesh finer than the
+        kernel; ``slip_metropolis`` needs thermal fluctuations."""
         if slip_metropolis and not fluid.thermal:
             raise ValueError("slip_metropolis: the Metropolis test samples exp(−Ẽ/k_BT), it needs thermal fluctuations")
         if slip_substeps is None:
             if X is None:
                 raise ValueError("MultirateStepper.create: give slip_substeps, or X for the automatic number")
-            slip_substeps = multirate_slip_substeps(system, X, dt, fluid.kernel_width)
+            slip_substeps = (metropolis_slip_substeps(system, X, dt, metropolis.slip_classes(system)) if slip_metropolis
+                             else multirate_slip_substeps(system, X, dt, fluid.kernel_width))
         if int(slip_substeps) != slip_substeps or slip_substeps < 2 or slip_substeps % 2:
             raise ValueError(f"slip_substeps = {slip_substeps!r}: must be an even integer ≥ 2")
         cls.check_solver(tolerance, max_iterations)

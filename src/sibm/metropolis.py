@@ -104,26 +104,50 @@ def substeps(system: ImmersedSystem, kT: float, dt: float, X, keys, masks, t):
     return X, F_sum, accepted
 
 
+TARGET_ACCEPTANCE = 0.9
+"""The mean acceptance the default substeps of ``multirate.slip_metropolis`` aim at
+(:func:`sibm.integrator.metropolis_slip_substeps`) and for which ``sibm check`` names a number of
+substeps: a rejected class stands still, so the slip then runs about a tenth slower than
+unadjusted (docs/multirate.md)."""
 
-def _log_ratio_spread(acceptance: float, what: str) -> float:
-    """σ with 2Φ(−σ/2) = ``acceptance``: the standard deviation of a Gaussian log-ratio of mean
-    −σ²/2 whose Metropolis–Hastings test accepts that fraction."""
+
+def acceptance_of_spread(sigma):
+    """2Φ(−σ/2): the mean acceptance min(1, e^L) of a Gaussian log-ratio L of mean −σ²/2 and
+    standard deviation σ (the mean a reversible proposal's log-ratio has when it is Gaussian)."""
+    return 2.0 * NormalDist().cdf(-sigma / 2.0)
+
+
+def _spread_of_acceptance(acceptance: float, what: str) -> float:
+    """The σ of :func:`acceptance_of_spread` that gives ``acceptance``."""
     if not 0.0 < acceptance < 1.0:
         raise ValueError(f"{what} {acceptance!r}: the δt³ law holds only for 0 < acceptance < 1")
     return -2.0 * NormalDist().inv_cdf(acceptance / 2.0)
 
 
+def predicted_slip_acceptance(cubed_traces, dt: float) -> float:
+    """The mean acceptance of the class moves at substep δt = ``dt`` from each class's tr(A_c³)
+    (:func:`sibm.stability.class_cubed_traces`): for a quadratic energy a coordinate of slip rate
+    λ has a = δt λ, its MALA log-ratio −(λa/4)(y² − x²) exactly (the Euler proposal is reversible
+    for the Gaussian of variance k_BT/λ/(1 − a/2)), of variance a³/2 to leading order at
+    equilibrium; so σ_c² = ½ δt³ tr(A_c³), and the mean of :func:`acceptance_of_spread` over the
+    classes (docs/multirate.md)."""
+    cubed_traces = np.asarray(cubed_traces, dtype=float)
+    if not np.all(cubed_traces >= 0):
+        raise ValueError(f"class traces tr(A_c³) = {cubed_traces}: the δt³ law needs them non-negative (an energy "
+                         "whose Hessian is positive on each class, but for small parts)")
+    return float(np.mean([acceptance_of_spread(np.sqrt(0.5 * dt**3 * c)) for c in cubed_traces]))
+
+
 def predicted_acceptance(substeps: int, acceptance: float, other_substeps: int) -> float:
     """The mean acceptance at ``other_substeps`` substeps per step from ``acceptance`` measured at
-    ``substeps``, if the log-ratio of a class move is Gaussian with mean −σ²/2 and variance σ² ∝
-    δt³ (MALA over a smooth energy; Roberts and Rosenthal 1998): acceptance 2Φ(−σ/2), σ scaling
-    as (substeps/other_substeps)^{3/2}."""
-    sigma = _log_ratio_spread(acceptance, "acceptance") * (substeps / other_substeps) ** 1.5
-    return 2.0 * NormalDist().cdf(-sigma / 2.0)
+    ``substeps``, if the log-ratio of a class move is Gaussian with variance σ² ∝ δt³
+    (:func:`predicted_slip_acceptance`; Roberts and Rosenthal 1998): σ scales as
+    (substeps/other_substeps)^{3/2}."""
+    return acceptance_of_spread(_spread_of_acceptance(acceptance, "acceptance") * (substeps / other_substeps) ** 1.5)
 
 
 def substeps_for_acceptance(substeps: int, acceptance: float, target: float) -> int:
     """The fewest substeps per step (at least 1) whose :func:`predicted_acceptance` from
     ``acceptance`` measured at ``substeps`` reaches ``target``."""
-    ratio = _log_ratio_spread(acceptance, "acceptance") / _log_ratio_spread(target, "target acceptance")
+    ratio = _spread_of_acceptance(acceptance, "acceptance") / _spread_of_acceptance(target, "target acceptance")
     return max(1, int(np.ceil(substeps * ratio ** (2.0 / 3.0) * (1.0 - 1e-12))))

@@ -186,6 +186,45 @@ def _slip_rate_product(system, X, t, v):
     return -root(_force_derivative(system, X, t, root(v.reshape(X.shape), 1.0)), 1.0).reshape(-1)
 
 
+CLASS_TRACE_PROBES = 32
+"""Rademacher probes per class of Hutchinson's estimate in :func:`class_cubed_traces`."""
+
+
+@jax.jit
+def _class_cube_samples(system, X, t, masks, z):
+    """zᵀA_c³z = (A_c z)ᵀA_c(A_c z) for each class c and probe z (``z``: classes × probes ×
+    coordinates), A_c = P_c B H B P_c (:func:`class_cubed_traces`)."""
+    def sample(mask, v):
+        m = jnp.repeat(mask, X.shape[1])
+        A = lambda u: m * _slip_rate_product(system, X, t, m * u)  # noqa: E731
+        w = A(v)
+        return w @ A(w)
+
+    return jax.vmap(lambda mask, zs: jax.vmap(lambda v: sample(mask, v))(zs))(masks, z)
+
+
+def class_cubed_traces(system, X, masks, t: float = 0.0, probes: int = CLASS_TRACE_PROBES,
+                       dense_below: Optional[int] = None) -> np.ndarray:
+    """tr(A_c³) for each class c (the rows of the 0/1 ``masks`` over the points), A_c = P_c B H B P_c
+    with B = (Υ⁻¹)^½ at X (normal slip: the vertex normals at X) and P_c the class's coordinates:
+    the sum of the cubed slip rates of the class's points with the others held, which sets the
+    spread of a Metropolis-adjusted class move's log-ratio (:func:`sibm.metropolis.predicted_slip_acceptance`).
+    Dense below ``dense_below`` coordinates (default ``DENSE_MARGINS``); otherwise Hutchinson's
+    estimate, the mean of zᵀA_c³z over ``probes`` Rademacher vectors z of a fixed key."""
+    X = jnp.asarray(X)
+    masks = jnp.asarray(masks, jnp.float64)
+    n = X.size
+    if n <= (DENSE_MARGINS if dense_below is None else dense_below):
+        BHB = np.asarray(jax.vmap(lambda v: _slip_rate_product(system, X, t, v))(jnp.eye(n)))
+        traces = []
+        for mask in np.asarray(masks):
+            m = np.repeat(mask, X.shape[1])
+            traces.append(float(np.sum(np.linalg.eigvalsh(m[:, None] * BHB * m[None, :]) ** 3)))
+        return np.array(traces)
+    z = jax.random.rademacher(jax.random.key(0), (masks.shape[0], probes, n), jnp.float64)
+    return np.asarray(jnp.mean(_class_cube_samples(system, X, t, masks, z), axis=1))
+
+
 def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_below: Optional[int] = None
                      ) -> ImplicitMargins:
     """:class:`ImplicitMargins` at X by ARPACK (``scipy.sparse.linalg``) on the operators, applied
