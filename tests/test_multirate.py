@@ -14,7 +14,7 @@ import pytest
 
 from sibm.builder import build
 from sibm.cli import EXIT_UNSTABLE, main
-from sibm.config import load_config, parse_config
+from sibm.config import ConfigError, load_config, parse_config
 from sibm.coupling import make_stencil
 from sibm.grid import in_K, unique_mode_mask
 from sibm.integrator import SLIP_RATE_STEP, MultirateStepper, advance
@@ -112,6 +112,12 @@ def test_bad_multirate_settings_are_refused_by_name():
         MultirateStepper.create(sim.fluid, sim.system, 1.0)  # neither a number nor X
     with pytest.raises(ValueError, match="slip_metropolis: .* needs thermal fluctuations"):
         MultirateStepper.create(replace(sim.fluid, thermal=False), sim.system, 1.0, 4, slip_metropolis=True)
+    # the Metropolis rule scales as n ∝ μ: 132 substeps at K_STIFF, 1.3e6 at 1e4 K_STIFF
+    data = _stiff_dimers("multirate").model_dump()
+    data["multirate"]["slip_metropolis"] = True
+    data["solutes"]["spring_k"] = 1e4 * K_STIFF
+    with pytest.raises(ConfigError, match="the Metropolis rule needs more than 100000 substeps .* lower time.dt"):
+        build(parse_config(data))
 
 
 @pytest.mark.parametrize("fluid_solve", [False, True])
@@ -166,7 +172,7 @@ def test_check_reports_the_substeps_rate_and_refuses_too_few_substeps(capsys):
     metropolis = [*stiff, "--set", "multirate.slip_metropolis=true"]
     assert main(["check", str(TINY), *metropolis]) == 0
     out = capsys.readouterr().out
-    assert "and 84 slip substeps" in out and "over 1 class: acceptance 0.902 predicted at the initial" in out, out
+    assert "and 84 slip substeps" in out and "over 1 class: acceptance 0.902 predicted at the start" in out, out
     assert "multirate: Metropolis-adjusted slip substeps: acceptance " in out and "LOW" not in out, out
     assert "needs about" not in out, out  # the rule chose them
     assert main(["check", str(TINY), *metropolis, "--set", "multirate.slip_substeps=24"]) == 0

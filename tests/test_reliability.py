@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from sibm import builder, io, runfolder
+from sibm.runfolder import replica_folders
 from sibm.cli import main
 from sibm.config import load_config
 from sibm.integrator import simulate
@@ -244,6 +245,16 @@ def test_a_run_started_from_a_state_file_is_the_run_started_from_its_folder(tmp_
                 np.testing.assert_array_equal(a[part][key], b[part][key], err_msg=f"{name}: {key}")
 
 
+def test_every_replica_of_a_batch_started_from_a_state_starts_there(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(TINY), "--out", "a", "--quiet", "--set", "time.steps=10", "--set", "seed=7"]) == 0
+    X = io.load_checkpoint(tmp_path / "a")["X"]
+    assert main(["run", str(TINY), "--out", "batch", "--from", "a", "--replicas", "2", "--quiet",
+                 "--set", "time.steps=10"]) == 0
+    for folder in replica_folders(tmp_path / "batch"):
+        np.testing.assert_array_equal(io.read_trajectory(folder)[1]["solutes"][0], X, err_msg=str(folder))
+
+
 def test_a_state_file_that_does_not_fit_or_load_is_refused(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["run", str(TINY), "--out", "a", "--quiet", "--set", "time.steps=10"]) == 0
@@ -252,6 +263,13 @@ def test_a_state_file_that_does_not_fit_or_load_is_refused(tmp_path, monkeypatch
     assert "'a.npy': a state file is written as .npz" in capsys.readouterr().err
     assert main(["export-state", "nowhere", "b.npz"]) == 2
     assert "'nowhere': not a run folder (no config.toml)" in capsys.readouterr().err
+    assert main(["export-state", "a", "a/checkpoint.npz"]) == 2  # never over a file, a run's checkpoint least of all
+    assert "'a/checkpoint.npz': exists; name a new file" in capsys.readouterr().err
+    assert main(["export-state", "a", "no/such/folder.npz"]) == 2
+    assert "its folder 'no/such' does not exist" in capsys.readouterr().err
+    assert main(["run", str(TINY), "--out", "batch", "--quiet", "--set", "time.steps=10", "--replicas", "2"]) == 0
+    assert main(["export-state", "batch", "b.npz"]) == 2
+    assert "'batch': a batch of 2 replicas; name one of its replica folders" in capsys.readouterr().err
     new = ["run", str(TINY), "--out", "new", "--quiet"]
     assert main([*new, "--from", "a.npz", "--set", "solutes.count=4"]) == 2
     assert "its solutes.count = 5 differs from this run's 4" in capsys.readouterr().err
@@ -263,6 +281,14 @@ def test_a_state_file_that_does_not_fit_or_load_is_refused(tmp_path, monkeypatch
     (tmp_path / "junk.npz").write_text("not an archive")
     assert main([*new, "--from", "junk.npz"]) == 2
     assert "junk.npz': not a state file that loads" in capsys.readouterr().err
+    np.save(tmp_path / "x.npy", arrays["X"])
+    assert main([*new, "--from", "x.npy"]) == 2
+    assert "x.npy': not a state file that loads" in capsys.readouterr().err
+    np.savez(tmp_path / "bare.npz", X=arrays["X"])
+    assert main([*new, "--from", "bare.npz"]) == 2
+    assert "bare.npz': not a state file (no checksum)" in capsys.readouterr().err
+    assert main([*new, "--from", "a.npz"]) == 2  # a's seed and scheme: its noise would drive the new run again
+    assert "its run has this run's seed (1) and scheme, so its noise from step 0" in capsys.readouterr().err
     assert not (tmp_path / "new").exists()
 
 

@@ -200,7 +200,10 @@ def start_positions(cfg: RunConfig) -> np.ndarray:
     try:
         if path.is_file():
             arrays = io.load_state(path)
-            source = parse_config(tomllib.loads(str(arrays["config"])))
+            try:
+                source = parse_config(tomllib.loads(str(arrays["config"])))
+            except (tomllib.TOMLDecodeError, ConfigError) as error:
+                raise ConfigError(f"{where}: the config it holds does not load: {error}") from None
         elif (path / io.CONFIG).is_file():
             source, arrays = load_config(path / io.CONFIG), None
         else:
@@ -221,6 +224,9 @@ def start_positions(cfg: RunConfig) -> np.ndarray:
             arrays = io.load_checkpoint(path)
         except io.FolderError as error:
             raise ConfigError(f"run.start_from: {error}") from None  # the error names the folder
+    if (source.seed, source.run.replica_index, source.time.scheme) == (cfg.seed, cfg.run.replica_index, cfg.time.scheme):
+        raise ConfigError(f"{where}: its run has this run's seed ({cfg.seed}) and scheme, so its noise from step 0 "
+                          "would drive this run again (a continuation would repeat it, not extend it); set another seed")
     return arrays["X"]
 
 

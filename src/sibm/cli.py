@@ -55,8 +55,15 @@ def _export_state(args):
     folder, path = Path(args.dir), Path(args.file)
     if not (folder / io.CONFIG).is_file():
         raise ConfigError(f"{str(folder)!r}: not a run folder (no {io.CONFIG})")
+    replicas = load_config(folder / io.CONFIG).run.replicas
+    if replicas > 1:
+        raise ConfigError(f"{str(folder)!r}: a batch of {replicas} replicas; name one of its replica folders")
     if path.suffix != ".npz":
         raise ConfigError(f"{str(path)!r}: a state file is written as .npz (numpy's archive); name it FILE.npz")
+    if path.exists():
+        raise ConfigError(f"{str(path)!r}: exists; name a new file (a state file never replaces one)")
+    if not path.parent.is_dir():
+        raise ConfigError(f"{str(path)!r}: its folder {str(path.parent)!r} does not exist")
     checkpoint = io.load_checkpoint(folder, report=lambda message: print(f"sibm: {message}", file=sys.stderr))
     io.save_state(path, checkpoint)
     print(f"{path}: the positions of {len(checkpoint['X'])} points at step {int(checkpoint['step'])} of {folder} "
@@ -338,21 +345,27 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
              f"{corrections}{interpolation})" if st.fluid_solve else "the explicit fluid")
     print(f"multirate: {fluid} over dt = {st.dt:g} ns and {st.slip_substeps} slip substeps of {delta:g} ns; "
           f"the explicit step would need: {_rate_limit(explicit)}")
+
     def predicted(X):
+        """The acceptance the δt³ law predicts at X, as text."""
         from sibm.metropolis import predicted_slip_acceptance
         from sibm.stability import class_cubed_traces
 
-        return predicted_slip_acceptance(class_cubed_traces(st.system, X, st.slip_classes), delta)
+        try:
+            return f"{predicted_slip_acceptance(class_cubed_traces(st.system, X, st.slip_classes), delta):.3g}"
+        except ValueError as error:
+            return f"not predicted ({error})"
 
+    finer = mesh_finer_than_kernel(st.system, sim.X0, st.fluid.kernel_width)
     if st.slip_metropolis:
         from sibm.metropolis import TARGET_ACCEPTANCE
 
-        how = (f"the automatic number aims at {TARGET_ACCEPTANCE:g}" if cfg.multirate.slip_substeps is None
-               else "multirate.slip_substeps is set")
+        how = (f"the automatic number aims at {TARGET_ACCEPTANCE:g} at the config's initial positions"
+               if cfg.multirate.slip_substeps is None else "multirate.slip_substeps is set")
         classes = f"{len(st.slip_classes)} class{'es' if len(st.slip_classes) > 1 else ''}"
-        print(f"multirate: Metropolis-adjusted slip substeps over {classes}: acceptance "
-              f"{predicted(sim.X0):.3g} predicted at the initial configuration by the dt^3 law (docs/multirate.md); {how}")
-    elif st.system.slip == "normal" and mesh_finer_than_kernel(st.system, sim.X0, st.fluid.kernel_width):
+        print(f"multirate: Metropolis-adjusted slip substeps over {classes}: acceptance {predicted(state.X)} "
+              f"predicted at the start by the dt^3 law (docs/multirate.md); {how}")
+    if st.system.slip == "normal" and finer and not st.slip_metropolis:  # the Metropolis test keeps them exact
         chosen = "the automatic number follows the isotropic rule"
         if cfg.multirate.slip_substeps is not None:
             rule = multirate_slip_substeps(st.system, sim.X0, st.dt, st.fluid.kernel_width)
@@ -360,7 +373,7 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
                       + (": FEWER, expect hot in-plane modes" if st.slip_substeps < rule else ""))
         print(f"multirate: normal slip on a mesh finer than the kernel (mean edge < c = {st.fluid.kernel_width:g} nm): "
               f"the in-plane modes move through the tilted normals, and few substeps heat them (docs/multirate.md); {chosen}")
-    elif mesh_finer_than_kernel(st.system, sim.X0, st.fluid.kernel_width):
+    elif finer:
         how = ("solved, the default here" if cfg.multirate.fluid_solve is None else "solved" if st.fluid_solve
                else "EXPLICIT (multirate.fluid_solve = false): expect a hot shear energy")
         print(f"multirate: a mesh finer than the kernel (mean edge < c = {st.fluid.kernel_width:g} nm): the fluid part "
@@ -406,7 +419,7 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
             f": LOW, below {METROPOLIS_LOW_ACCEPTANCE:g}: rejected classes stand still, which slows the slip" if moving
             else f": FROZEN, below {METROPOLIS_FROZEN_ACCEPTANCE:g}: the slip barely moves")
         print(f"multirate: Metropolis-adjusted slip substeps: acceptance {mean:.3g} (lowest step {np.min(accepted):.3g}) "
-              f"over the probe, {predicted(result.state.X):.3g} predicted where it ends{verdict}"
+              f"over the probe, {predicted(result.state.X)} predicted where it ends{verdict}"
               + (" (raise multirate.slip_substeps)" if verdict else ""))
         if cfg.multirate.slip_substeps is not None and 0.0 < mean < 1.0:  # else the rule chose for the target
             from sibm.metropolis import TARGET_ACCEPTANCE, substeps_for_acceptance

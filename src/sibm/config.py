@@ -148,8 +148,12 @@ class ImplicitConfig(_Section):
                                         "entropic push in the slip channel (docs/implicit.md); experimental")
 
 
+MAX_SLIP_SUBSTEPS = 100_000
+"""The most slip substeps per step ``multirate.slip_substeps`` admits."""
+
+
 class MultirateConfig(_Section):
-    slip_substeps: Optional[Int64] = Field(None, ge=2, le=100000, description="slip substeps per step, even; default: "
+    slip_substeps: Optional[Int64] = Field(None, ge=2, le=MAX_SLIP_SUBSTEPS, description="slip substeps per step, even; default: "
                                            "the fewest that keep δt μ ≤ 1 (isotropic slip) or ≤ 0.5 (normal slip) for the "
                                            "slip's fastest rate μ at the initial positions; normal slip on a mesh whose mean edge is "
                                            "below the kernel width c takes the isotropic rule; with multirate.slip_metropolis "
@@ -446,13 +450,13 @@ def resolve(config: RunConfig) -> RunConfig:
 
 def replica_configs(config: RunConfig) -> list:
     """The runs of a config: itself, or for ``run.replicas`` = K > 1 the K replicas, each the same
-    config with ``run.replicas = 1`` and ``run.replica_index = k``."""
+    config (``run.start_from`` included) with ``run.replicas = 1`` and ``run.replica_index = k``."""
     if config.run.replicas == 1:
         return [config]
     data = config.model_dump()
     out = []
     for k in range(config.run.replicas):
-        data["run"] = {"replicas": 1, "replica_index": k}
+        data["run"] = {**data["run"], "replicas": 1, "replica_index": k}
         out.append(RunConfig.model_validate(data))
     return out
 

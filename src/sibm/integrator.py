@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm import metropolis
-from sibm.config import ConfigError
+from sibm.config import MAX_SLIP_SUBSTEPS, ConfigError
 from sibm.coupling import interpolate, make_stencil, spread
 from sibm.energy import ImmersedSystem
 from sibm.fluid import FluidCoefficients, draw_noise, fluid_coefficients, fluid_step, force_response
@@ -432,10 +432,16 @@ def metropolis_slip_substeps(system: ImmersedSystem, X, dt: float, classes) -> i
     high = 2
     while not ok(high):
         high *= 2
+        if high > 2 * MAX_SLIP_SUBSTEPS:
+            raise ConfigError(f"multirate.slip_substeps: the Metropolis rule needs more than {MAX_SLIP_SUBSTEPS} "
+                              f"substeps at the initial positions (class traces tr(A_c³) = {traces}); lower time.dt")
     low = high // 2  # ok(high), and not ok(low) unless high = 2
     while high - low > 2:
         middle = 2 * ((low + high) // 4)
         low, high = (low, middle) if ok(middle) else (middle, high)
+    if high > MAX_SLIP_SUBSTEPS:
+        raise ConfigError(f"multirate.slip_substeps: the Metropolis rule needs {high} substeps at the initial positions, "
+                          f"more than {MAX_SLIP_SUBSTEPS}; lower time.dt")
     return high
 
 

@@ -214,7 +214,9 @@ def load_state(path: Path) -> dict:
     checksum; raises :class:`FolderError` naming the file when it does not load or lacks a key."""
     try:
         arrays = _load_verified(Path(path))
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+    except KeyError:
+        raise FolderError(f"{str(path)!r}: not a state file (no checksum)") from None
+    except (OSError, ValueError, TypeError, EOFError, zipfile.BadZipFile) as error:  # TypeError: an .npy, not an archive
         raise FolderError(f"{str(path)!r}: not a state file that loads ({error or type(error).__name__})") from None
     missing = [k for k in STATE_KEYS if k not in arrays]
     if missing:

@@ -200,7 +200,7 @@ def _class_cube_samples(system, X, t, masks, z):
         w = A(v)
         return w @ A(w)
 
-    return jax.vmap(lambda mask, zs: jax.vmap(lambda v: sample(mask, v))(zs))(masks, z)
+    return jax.lax.map(lambda pair: jax.vmap(lambda v: sample(pair[0], v))(pair[1]), (masks, z))  # a class at a time
 
 
 def class_cubed_traces(system, X, masks, t: float = 0.0, probes: int = CLASS_TRACE_PROBES,
