@@ -17,7 +17,7 @@ from sibm.cli import EXIT_UNSTABLE, main
 from sibm.config import ConfigError, load_config, parse_config
 from sibm.coupling import make_stencil
 from sibm.grid import in_K, unique_mode_mask
-from sibm.integrator import SLIP_RATE_STEP, MultirateStepper, advance
+from sibm.integrator import SLIP_RATE_STEP, MultirateStepper, advance, metropolis_slip_substeps
 from sibm.mesh import vertex_normals
 from sibm import metropolis
 from sibm.metropolis import predicted_acceptance, predicted_slip_acceptance, substeps_for_acceptance
@@ -307,7 +307,7 @@ def test_normal_slip_on_a_mesh_finer_than_the_kernel_takes_the_isotropic_substep
         return {"grid": {"N": 16, "L": 200.0}, "time": {"scheme": "multirate", "steps": 10},
                 "membrane": {"enabled": True, "subdivisions": 1, "radius": radius, "kappa_s": 2.6e8,
                              "kappa_b": 5e7, "slip": slip, "gamma": 5e6},
-                "multirate": {"slip_substeps": 2}}
+                "multirate": {"slip_substeps": 2, "slip_metropolis": False}}  # the unadjusted substeps' rule
 
     def system(slip):
         return build(parse_config(data(slip)))
@@ -329,6 +329,36 @@ def test_normal_slip_on_a_mesh_finer_than_the_kernel_takes_the_isotropic_substep
         mu = fastest_slip_rate(normal.system, X)
         assert n_normal > 2 and n_normal % 2 == 0 and mu / n_normal <= SLIP_RATE_STEP["normal"] < mu / (n_normal - 2)
         assert n_normal < n_isotropic
+
+
+@pytest.mark.parametrize("radius, subgrid", [(6.0, True), (40.0, False)])
+@pytest.mark.parametrize("slip", ["isotropic", "normal"])
+def test_metropolis_adjusted_substeps_are_the_default_for_normal_slip_on_a_mesh_finer_than_the_kernel(
+        radius, subgrid, slip, tmp_path):
+    """multirate.slip_metropolis unset: adjusted for normal slip on a mesh whose mean edge is below c
+    with thermal fluctuations (where the unadjusted substeps biased the shear energy), with the
+    Metropolis rule's substeps, the acceptance recorded and the choice written to config.toml; a
+    setting wins; without thermal fluctuations, never."""
+    from sibm.builder import with_step_defaults
+
+    data = {"grid": {"N": 16, "L": 200.0}, "time": {"scheme": "multirate", "steps": 10},
+            "membrane": {"enabled": True, "subdivisions": 1, "radius": radius, "kappa_s": 2.6e8,
+                         "kappa_b": 5e7, "slip": slip, "gamma": 5e6}}
+    config = parse_config(data)
+    expected = slip == "normal" and subgrid
+    sim = build(config)
+    assert config.metropolis_slip is expected and sim.stepper.slip_metropolis is expected
+    assert ("slip_acceptance" in [o.name for o in sim.observers]) is expected
+    assert with_step_defaults(config, sim.stepper).multirate.slip_metropolis is expected
+    if expected:
+        classes = metropolis.slip_classes(sim.system)
+        assert sim.stepper.slip_substeps == metropolis_slip_substeps(sim.system, sim.X0, 1.0, classes)
+    for setting in (True, False):
+        data["multirate"] = {"slip_metropolis": setting}
+        assert parse_config(data).metropolis_slip is setting
+    data["multirate"] = {}
+    data["fluid"] = {"thermal": False}
+    assert not parse_config(data).metropolis_slip
 
 
 @pytest.mark.parametrize("radius, subgrid", [(6.0, True), (40.0, False)])
@@ -373,32 +403,52 @@ def _unset_in_folder(folder, line):
     io.save_checkpoint(folder, dict(io.load_checkpoint(folder), config=np.asarray(unset)))
 
 
+def _assert_an_unrecorded_key_resumes_as_started(tmp_path, data, key, series):
+    """Run ``data`` (with multirate.``key`` = false) into a folder, unset the key there as an older
+    sibm wrote it, and resume: the run goes on without the time series ``series`` and records
+    false; a new run of ``data`` without the key records the default it took, true."""
+    from sibm import io
+    from sibm.config import to_toml
+
+    config = tmp_path / "old.toml"
+    config.write_text(to_toml(parse_config(data)))
+    folder = tmp_path / "old"
+    assert main(["run", str(config), "--out", str(folder), "--quiet"]) == 0
+    _unset_in_folder(folder, f"{key} = false")
+    assert main(["resume", str(folder), "--quiet", "--steps", "2"]) == 0
+    assert series not in io.series_names(folder)
+    assert getattr(load_config(folder / "config.toml").multirate, key) is False
+    del data["multirate"][key]
+    config.write_text(to_toml(parse_config(data)))
+    assert main(["run", str(config), "--out", str(tmp_path / "new"), "--quiet"]) == 0
+    assert getattr(load_config(tmp_path / "new" / "config.toml").multirate, key) is True
+    assert series in io.series_names(tmp_path / "new")
+
+
 def test_a_folder_from_before_fluid_solve_was_recorded_resumes_with_the_fluid_part_it_started_with(tmp_path):
     """A run folder whose config.toml leaves multirate.fluid_solve unset (written before the key
     was recorded, when the default on a fine isotropic mesh was the explicit part) resumes with
     the explicit part, as its trajectory without solver series says, and records the key; a new
     run records the default it took."""
-    from sibm import io
-    from sibm.config import to_toml
-
-    data = {"grid": {"N": 16, "L": 200.0}, "time": {"scheme": "multirate", "dt": 0.01, "steps": 4},
+    data = {"grid": {"N": 16, "L": 200.0}, "time": {"scheme": "multirate", "dt": 0.01, "steps": 2},
             "fluid": {"thermal": False},
             "membrane": {"enabled": True, "subdivisions": 1, "radius": 6.0, "slip": "isotropic"},
             "multirate": {"slip_substeps": 2, "fluid_solve": False},
             "output": {"every": 1, "snapshot_every": 2, "checkpoint_every": 2}}
-    config = tmp_path / "old.toml"
-    config.write_text(to_toml(parse_config(data)))
-    folder = tmp_path / "old"
-    assert main(["run", str(config), "--out", str(folder), "--quiet", "--set", "time.steps=2"]) == 0
-    _unset_in_folder(folder, "fluid_solve = false")
     assert parse_config({k: v for k, v in data.items() if k != "multirate"} | {"multirate": {"slip_substeps": 2}}).solves
-    assert main(["resume", str(folder), "--quiet", "--steps", "2"]) == 0
-    assert "solver_iterations" not in io.series_names(folder)
-    assert load_config(folder / "config.toml").multirate.fluid_solve is False
-    del data["multirate"]["fluid_solve"]
-    config.write_text(to_toml(parse_config(data)))
-    assert main(["run", str(config), "--out", str(tmp_path / "new"), "--quiet"]) == 0
-    assert load_config(tmp_path / "new" / "config.toml").multirate.fluid_solve is True
+    _assert_an_unrecorded_key_resumes_as_started(tmp_path, data, "fluid_solve", "solver_iterations")
+
+
+def test_a_folder_from_before_slip_metropolis_was_recorded_resumes_with_the_substeps_it_started_with(tmp_path):
+    """A normal-slip run folder on a mesh finer than the kernel whose config.toml leaves
+    multirate.slip_metropolis unset (written before the key, when the substeps were unadjusted)
+    resumes unadjusted, as its trajectory without slip_acceptance says, and records false; a new
+    run of the same config records the default it took, true."""
+    data = {"grid": {"N": 16, "L": 200.0}, "time": {"scheme": "multirate", "dt": 0.01, "steps": 2},
+            "membrane": {"enabled": True, "subdivisions": 1, "radius": 6.0, "slip": "normal"},
+            "multirate": {"slip_metropolis": False},
+            "output": {"every": 1, "snapshot_every": 2, "checkpoint_every": 2}}
+    _assert_an_unrecorded_key_resumes_as_started(tmp_path, data, "slip_metropolis", "slip_acceptance")
 
 
 def vesicle_with_solutes_at_the_wall(scheme: str):

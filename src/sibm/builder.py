@@ -150,7 +150,7 @@ def build(config: RunConfig) -> Simulation:
                        tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
                        fluid_corrections=cfg.multirate.fluid_corrections,
                        midpoint_interpolation=cfg.multirate.midpoint_interpolation,
-                       slip_metropolis=cfg.multirate.slip_metropolis)
+                       slip_metropolis=cfg.metropolis_slip)
     if cfg.time.scheme == "implicit":
         options = dict(tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
                        slip_substeps=cfg.implicit.slip_substeps, divergence_correction=cfg.implicit.divergence_correction,
@@ -160,12 +160,14 @@ def build(config: RunConfig) -> Simulation:
     return Simulation(cfg, fluid, system, stepper, key, key_initial, X0, _observers(cfg, system), guards)
 
 
-STEP_DEFAULT_KEYS = {"multirate": ("slip_substeps", "fluid_solve", "midpoint_interpolation"), "implicit": ("slip_substeps",),
+STEP_DEFAULT_KEYS = {"multirate": ("slip_substeps", "fluid_solve", "midpoint_interpolation", "slip_metropolis"),
+                     "implicit": ("slip_substeps",),
                      "mc": ("step_size", "solute_step_size", "dilation_step")}
 """Per ``time.scheme``, the keys of its config section whose defaults the step derives from the
 initial positions (an eigenvalue of the Hessian, the mesh's edge lengths): :func:`with_step_defaults`.
-A folder written before multirate.fluid_solve (or multirate.midpoint_interpolation) was recorded
-resumes with the fluid part (or the interpolation) it started with (``sibm.runfolder``)."""
+A folder written before multirate.fluid_solve (or multirate.midpoint_interpolation, or
+multirate.slip_metropolis) was recorded resumes with the fluid part (or the interpolation, or the
+substeps) it started with (``sibm.runfolder``)."""
 
 
 def with_step_defaults(config: RunConfig, stepper) -> RunConfig:
@@ -283,7 +285,7 @@ def _observers(cfg: RunConfig, system: ImmersedSystem) -> tuple:
     if cfg.solves:
         out += [Observer("solver_iterations", lambda st, s: s.solver.iterations),
                 Observer("solver_residual", lambda st, s: s.solver.residual)]
-    if cfg.time.scheme == "multirate" and cfg.multirate.slip_metropolis:
+    if cfg.metropolis_slip:
         out.append(Observer("slip_acceptance", lambda st, s: s.slip_acceptance))
     if cfg.confinement.kind == "sphere":  # the interaction term is the well (4.8)
         def wall(st, s):

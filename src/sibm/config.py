@@ -182,7 +182,7 @@ class MultirateConfig(_Section):
                                                    "bending energy 10 % hot over 2600 ns), false elsewhere (the 162- "
                                                    "and 642-vertex vesicles matched Monte Carlo interpolating at X); "
                                                    "needs multirate.fluid_solve")
-    slip_metropolis: bool = Field(False, description="each slip substep a Metropolis-adjusted Langevin move of "
+    slip_metropolis: Optional[bool] = Field(None, description="each slip substep a Metropolis-adjusted Langevin move of "
                                   "the membrane's colour classes (no two vertices of a class adjacent; the "
                                   "solutes with one of them) in turn, with fresh noise: the slip part alone then "
                                   "keeps the Gibbs law exactly at any substep, and a rejected class stands still "
@@ -190,7 +190,9 @@ class MultirateConfig(_Section):
                                   "slip_acceptance holds each step's accepted fraction, and `sibm check` its mean "
                                   "over the probe; costs one energy gradient per class and substep; the "
                                   "default substeps aim at acceptance 0.9; fewer keep the statics exact and lower "
-                                  "the acceptance; experimental")
+                                  "the acceptance; default: true for normal slip on a membrane whose mean edge is "
+                                  "below the kernel width c with thermal fluctuations (where the unadjusted substeps "
+                                  "ran the 2562-vertex shear energy 0.8 % hot, docs/stability.md), false otherwise")
 
 
 class OutputConfig(_Section):
@@ -240,6 +242,18 @@ class RunConfig(_Section):
                 return self.multirate.fluid_solve
             return self.membrane.enabled and (self.membrane.slip == "normal" or self.mesh_finer_than_kernel)
         return self.time.scheme == "implicit"
+
+    @property
+    def metropolis_slip(self) -> bool:
+        """The multirate step's slip substeps are Metropolis-adjusted: multirate.slip_metropolis,
+        or by default with thermal fluctuations for normal slip on a membrane mesh finer than the
+        kernel (:attr:`mesh_finer_than_kernel`)."""
+        if self.time.scheme != "multirate":
+            return False
+        if self.multirate.slip_metropolis is not None:
+            return self.multirate.slip_metropolis
+        return (self.fluid.thermal and self.membrane.enabled and self.membrane.slip == "normal"
+                and self.mesh_finer_than_kernel)
 
     @property
     def mesh_finer_than_kernel(self) -> bool:

@@ -184,6 +184,10 @@ def _continue(folder: Path, more_steps: Optional[int], batch: Optional[RunConfig
         config = _midpoint_interpolation_as_started(config)
         if stored["multirate"].get("midpoint_interpolation") is None:
             stored["multirate"]["midpoint_interpolation"] = False
+    if config.time.scheme == "multirate" and config.multirate.slip_metropolis is None and int(ck["n_records"]):
+        config = _slip_metropolis_as_started(config, folder)
+        if stored["multirate"].get("slip_metropolis") is None:
+            stored["multirate"]["slip_metropolis"] = config.multirate.slip_metropolis
     _check_same_run(tomllib.loads(to_toml(config)), stored, folder)
     step = int(ck["step"])
     if more_steps is not None:
@@ -217,6 +221,16 @@ def _midpoint_interpolation_as_started(config):
     the kernel) interpolated at X."""
     data = config.model_dump()
     data["multirate"]["midpoint_interpolation"] = False
+    return parse_config(data)
+
+
+def _slip_metropolis_as_started(config, folder: Path):
+    """``config`` with multirate.slip_metropolis as the run in ``folder`` started: adjusted if and
+    only if its trajectory records the acceptance. For a folder written before the key was
+    recorded (2026-12-21, when it became the default for normal slip on a mesh finer than the
+    kernel)."""
+    data = config.model_dump()
+    data["multirate"]["slip_metropolis"] = "slip_acceptance" in io.series_names(folder)
     return parse_config(data)
 
 
