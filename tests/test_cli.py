@@ -191,6 +191,29 @@ def test_a_closed_output_pipe_is_not_an_internal_error(tmp_path, monkeypatch):
     assert not (out / "sibm-error.log").exists()
 
 
+def test_status_of_several_folders_checks_them_all_before_printing(tmp_path, capsys):
+    """`sibm status A B`: one block of lines per folder in the order given, `--json` a list of the
+    one-folder objects; a folder that is not a run refuses the command before anything is printed."""
+    import json
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["run", str(TINY), "--out", str(a), "--quiet", "--set", "time.steps=10"]) == 0
+    assert main(["run", str(TINY), "--out", str(b), "--quiet", "--set", "time.steps=20"]) == 0
+    capsys.readouterr()
+    assert main(["status", str(a), str(b)]) == 0
+    heads = [line for line in capsys.readouterr().out.splitlines() if not line.startswith(" ")]
+    assert heads == [f"{a}: 1 run: 1 done; 100.0 % of all steps", f"{b}: 1 run: 1 done; 100.0 % of all steps"]
+    assert main(["status", str(a), str(b), "--json"]) == 0
+    objects = json.loads(capsys.readouterr().out)
+    assert [o["folder"] for o in objects] == [str(a), str(b)]
+    assert [o["runs"][0]["steps"] for o in objects] == [10, 20]
+    assert main(["status", str(a), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["folder"] == str(a)  # one folder: the object itself
+    assert main(["status", str(a), str(tmp_path / "missing")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "missing" in captured.err
+
+
 def test_a_reader_holding_the_trajectory_open_does_not_stop_the_run(tmp_path):
     """A notebook (here this process) keeps trajectory.h5 open with HDF5's default file locking
     while the run appends its blocks: with HDF5's lock on the writer too, the first append would

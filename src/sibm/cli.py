@@ -72,15 +72,28 @@ def _export_state(args):
 
 
 def _status(args):
-    """Where a run, a batch or a sweep stands: each run folder's state, step and simulated time."""
+    """Where runs, batches or sweeps stand: each run folder's state, step and simulated time, folder
+    by folder (``--json``: one object per folder, a list of them for several)."""
     import json
+
+    tables = [_status_table(Path(folder)) for folder in args.dirs]  # every folder checked before any is printed
+    if args.json:
+        objects = [{"folder": str(folder), **summary, "runs": rows} for folder, rows, summary in tables]
+        print(json.dumps(objects[0] if len(objects) == 1 else objects, indent=2))
+        return EXIT_OK
+    for folder, rows, summary in tables:
+        _print_status(folder, rows, summary)
+    return EXIT_OK
+
+
+def _status_table(folder: Path):
+    """(folder, its runs' rows, the totals: fraction_done, steps_per_s, seconds_left) of `sibm status`."""
     import tomllib
 
     from sibm import io, sweep
     from sibm.config import apply_overrides
     from sibm.runfolder import replica_folders
 
-    folder = Path(args.dir)
     if sweep.is_sweep(folder):
         spec = sweep.read_spec(folder)
         base = tomllib.loads(spec["config"])
@@ -95,11 +108,13 @@ def _status(args):
     fraction = sum(min(r["step"], r["steps"]) for r in rows) / total if total else 0.0
     left = sum(max(r["steps"] - r["step"], 0) for r in rows if r["state"] in ("new", "running", "unfinished"))
     rate = sum(r["steps_per_s"] or 0.0 for r in rows)
-    seconds_left = left / rate if rate else None
-    if args.json:
-        print(json.dumps({"folder": str(folder), "fraction_done": fraction, "steps_per_s": rate or None,
-                          "seconds_left": seconds_left, "runs": rows}, indent=2))
-        return EXIT_OK
+    return folder, rows, {"fraction_done": fraction, "steps_per_s": rate or None,
+                          "seconds_left": left / rate if rate else None}
+
+
+def _print_status(folder: Path, rows: list, summary: dict):
+    """The text of `sibm status` for one folder: a line for it, then one per run."""
+    fraction, rate, seconds_left = summary["fraction_done"], summary["steps_per_s"], summary["seconds_left"]
     counts = {}
     for r in rows:
         counts[r["state"]] = counts.get(r["state"], 0) + 1
@@ -119,7 +134,6 @@ def _status(args):
         if r["steps_per_s"]:
             line += f"; {r['steps_per_s']:.3g} steps/s, about {_duration((r['steps'] - r['step']) / r['steps_per_s'])} left"
         print(line.rstrip())
-    return EXIT_OK
 
 
 def _status_row(name: str, run: Path, planned: Optional[dict]) -> dict:
@@ -762,8 +776,9 @@ def parser():
     q.add_argument("file", help="the state file to write, FILE.npz")
     q.set_defaults(func=_export_state)
     q = sub.add_parser("status", help="where a run, a batch or a sweep stands (read only; a running one may be inspected)")
-    q.add_argument("dir", help="run folder, batch folder or sweep folder")
-    q.add_argument("--json", action="store_true", help="print one JSON object (fraction_done and one entry per run)")
+    q.add_argument("dirs", nargs="+", metavar="dir", help="run folders, batch folders or sweep folders")
+    q.add_argument("--json", action="store_true",
+                   help="print one JSON object per folder (fraction_done and one entry per run), a list for several")
     q.set_defaults(func=_status)
     q = sub.add_parser("sweep", help="one run per value of the varied keys (and per seed), on Dask (docs/sweep.md)")
     common(q)
