@@ -10,7 +10,7 @@ and each step is timed over ``--steps`` jitted steps after a warm-up, with the i
 iterations per step (their distribution over the timed steps) where the step solves.
 
 Run: ``python benchmarks/bench_implicit.py`` (``--subdivisions 4`` for 2562 vertices, ``--N 32``,
-``--schemes multirate``, ``--slip-substeps N``, ``--slip-metropolis``).
+``--schemes multirate``, ``--slip-substeps N``, ``--slip-metropolis``, ``--slip-test point``).
 """
 
 import argparse
@@ -64,8 +64,10 @@ def main():
     parser.add_argument("--schemes", nargs="+", choices=("implicit", "multirate"), default=["implicit", "multirate"])
     parser.add_argument("--slip-substeps", type=int, help="multirate.slip_substeps (default: its rule)")
     parser.add_argument("--slip-metropolis", action="store_true", help="multirate.slip_metropolis = true")
+    parser.add_argument("--slip-test", choices=("class", "point"), default="class",
+                        help="multirate.slip_test, with --slip-metropolis (default class)")
     args = parser.parse_args()
-    multirate = {"slip_metropolis": args.slip_metropolis}
+    multirate = {"slip_metropolis": args.slip_metropolis, "slip_test": args.slip_test}
     if args.slip_substeps is not None:
         multirate["slip_substeps"] = args.slip_substeps
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs, "
@@ -86,7 +88,8 @@ def main():
         per_step, iterations, acceptance = time_steps(sim, args.steps)
         line = f"{scheme}: dt = 1 ns, {sim.stepper.slip_substeps} slip substeps; {1e3 * per_step:.1f} ms per step"
         if acceptance is not None:
-            line += f"; Metropolis-adjusted, {sim.stepper.slip_classes.shape[0]} classes, acceptance {acceptance:.3g}"
+            line += (f"; Metropolis-adjusted, {sim.stepper.slip_test} test, {sim.stepper.slip_classes.shape[0]} classes, "
+                     f"acceptance {acceptance:.3g}")
         if iterations is not None:
             its = np.asarray(iterations)
             line += (f"; GMRES iterations per step: mean {its.mean():.1f}, min {its.min()}, median {np.median(its):g}, "

@@ -16,8 +16,9 @@ away from the reference, not a relaxed mean.
 With ``--metropolis`` the substeps are those of ``multirate.slip_metropolis`` instead
 (:mod:`sibm.metropolis`): in each substep each colour class of membrane vertices (no two of them
 adjacent; the solutes with one class) moves by a Langevin proposal with a Metropolis–Hastings
-test of the whole class. They keep exp(−Ẽ/k_BT) exactly at any δt, so their row is the
-reference for the substeps (docs/stability.md, "An exact slip part").
+test of the whole class (with ``--set multirate.slip_test=point``, each vertex by its own test,
+docs/multirate.md). They keep exp(−Ẽ/k_BT) exactly at any δt, so their row is the reference for
+the substeps (docs/stability.md, "An exact slip part").
 
 It starts at the positions of FOLDER's newest checkpoint (a Monte Carlo run of the same config,
 for instance; without it, the config's initial positions), runs T ns of substeps (n per ns of
@@ -36,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sibm import io, metropolis
+from sibm import io
 from sibm.builder import build, start_positions
 from sibm.config import ConfigError, load_config
 from sibm.statistics import mean_stderr
@@ -72,18 +73,20 @@ def slip_alone(sim, X, n_steps: int, seed: int, substeps=None, report=None):
 
 def metropolis_slip(sim, X, n_steps: int, seed: int, substeps=None, report=None):
     """As :func:`slip_alone`, with the Metropolis-adjusted substeps of
-    ``multirate.slip_metropolis`` (:mod:`sibm.metropolis`): the energy terms (k_BT) after each
-    step, the substeps per step and the fraction of class moves accepted."""
-    system, kT = sim.system, sim.fluid.kT
-    n = sim.stepper.slip_substeps if substeps is None else int(substeps)
-    delta, masks = sim.stepper.dt / n, jnp.asarray(metropolis.slip_classes(system))
+    ``multirate.slip_metropolis`` (:mod:`sibm.metropolis`; by class, or point by point with
+    ``multirate.slip_test = "point"``): the energy terms (k_BT) after each step, the substeps per
+    step and the fraction of moves accepted."""
+    system, stepper = sim.system, sim.stepper
+    n = stepper.slip_substeps if substeps is None else int(substeps)
+    delta = stepper.dt / n
+    moves = stepper.slip_classes.shape[1] if stepper.slip_test == "point" else stepper.slip_classes.shape[0]
 
     @jax.jit
     def one_step(X, key):
-        listed = system.with_neighbour_lists(X)
-        X, _, accepted = metropolis.substeps(listed, kT, delta, X, jax.random.split(key, n), masks, 0.0)
+        X, _, accepted = stepper.metropolis_substeps(system.with_neighbour_lists(X), X, jax.random.split(key, n), 0.0,
+                                                     delta)
         parts = system.split(X)
-        return X, accepted, jnp.stack([term(parts, 0.0) for term in system.terms]) / kT
+        return X, accepted, jnp.stack([term(parts, 0.0) for term in system.terms]) / sim.fluid.kT
 
     key, X = jax.random.key(seed), jnp.asarray(X)
     records, accepted = [], 0
@@ -93,7 +96,7 @@ def metropolis_slip(sim, X, n_steps: int, seed: int, substeps=None, report=None)
         accepted += int(ok)
         if report is not None:
             report(i)
-    return np.array(records), n, accepted / (n_steps * n * masks.shape[0])
+    return np.array(records), n, accepted / (n_steps * n * moves)
 
 
 def main(argv=None):
@@ -128,7 +131,7 @@ def main(argv=None):
 
     if args.metropolis:
         records, n, acceptance = metropolis_slip(sim, X, n_steps, args.seed, args.substeps, report)
-        how = f"Metropolis-adjusted by colour class, acceptance {acceptance:.3f}"
+        how = f"Metropolis-adjusted ({sim.stepper.slip_test} test), acceptance {acceptance:.3f}"
     else:
         records, n = slip_alone(sim, X, n_steps, args.seed, args.substeps, report)
         how = "the multirate step's substeps"

@@ -107,6 +107,10 @@ def test_bad_multirate_settings_are_refused_by_name():
     with pytest.raises(ValueError, match="multirate.slip_metropolis = true: .* needs fluid.thermal = true"):
         parse_config({"time": {"scheme": "multirate"}, "multirate": {"slip_metropolis": True},
                       "fluid": {"thermal": False}})
+    with pytest.raises(ValueError, match="multirate.slip_test = 'point': .* needs multirate.slip_metropolis and a membrane"):
+        parse_config({"time": {"scheme": "multirate"}, "multirate": {"slip_test": "point"}})
+    with pytest.raises(ValueError, match="multirate.slip_test"):
+        parse_config({"time": {"scheme": "multirate"}, "multirate": {"slip_test": "vertex"}})
     sim = build(_stiff_dimers("multirate"))
     with pytest.raises(ValueError, match="slip_substeps"):
         MultirateStepper.create(sim.fluid, sim.system, 1.0)  # neither a number nor X
@@ -127,9 +131,13 @@ def test_multirate_resume_is_bit_for_bit(tmp_path, fluid_solve):
     assert_resume_is_bit_for_bit(tmp_path, "multirate", f"multirate.fluid_solve={str(fluid_solve).lower()}")
 
 
-def test_multirate_resume_with_metropolis_adjusted_slip_is_bit_for_bit(tmp_path):
-    """Each substep's class moves draw from the step's key: a resumed run draws them again."""
-    assert_resume_is_bit_for_bit(tmp_path, "multirate", "multirate.slip_metropolis=true")
+@pytest.mark.parametrize("slip_test", ["class", "point"])
+def test_multirate_resume_with_metropolis_adjusted_slip_is_bit_for_bit(tmp_path, slip_test):
+    """Each substep's class (or point) moves draw from the step's key: a resumed run draws them again."""
+    membrane = ["membrane.enabled=true", "membrane.subdivisions=1", "membrane.radius=28", "confinement.kind=membrane",
+                "grid.N=12", "grid.L=93.75"]
+    assert_resume_is_bit_for_bit(tmp_path, "multirate", "multirate.slip_metropolis=true", f"multirate.slip_test={slip_test}",
+                                 *(membrane if slip_test == "point" else []))
 
 
 def test_slip_draws_are_distinct_within_a_step_and_chained_across_steps():

@@ -166,13 +166,13 @@ def test_the_metropolis_class_move_keeps_its_lines_and_forms_the_metropolis_hast
             else:
                 forward, reverse = step[i] + delta * mobility[i] * G_X[i], -step[i] + delta * mobility[i] * G_Y[i]
             log_q_expected += -0.5 * (np.sum(reverse ** 2) - np.sum(forward ** 2)) / variance[i]
-        np.testing.assert_allclose(float(log_q), log_q_expected, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(float(jnp.sum(log_q)), log_q_expected, rtol=1e-9, atol=1e-9)
         vertices = np.flatnonzero(movers[:n_v])
         after = np.asarray(vertex_normals(Y[:n_v], system.mesh))
         np.testing.assert_allclose(after[vertices], normals[vertices], atol=1e-12)
         X_back, _, _, log_q_back, _ = propose(Y, mask, back)
         np.testing.assert_allclose(np.asarray(X_back), np.asarray(X), atol=1e-9 * float(jnp.abs(X).max()))
-        np.testing.assert_allclose(float(log_q_back), -float(log_q), rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(float(jnp.sum(log_q_back)), -float(jnp.sum(log_q)), rtol=1e-6, atol=1e-9)
     run = jax.jit(lambda X, keys: metropolis.substeps(system, kT, 0.025, X, keys, jnp.asarray(masks), 0.0))
     X0 = jnp.asarray(sim.X0)
     _, F_sum, _ = run(X0, jax.random.split(jax.random.key(2), 1))  # one substep: the force at its start
@@ -182,10 +182,65 @@ def test_the_metropolis_class_move_keeps_its_lines_and_forms_the_metropolis_hast
     assert np.all(np.isfinite(np.asarray(Y))) and 0 < int(accepted) <= 4 * masks.shape[0]
 
 
+@pytest.mark.parametrize("slip", ["normal", "isotropic"])
+def test_the_point_test_gives_each_element_one_mover_and_each_mover_its_own_energy_change(slip):
+    """sibm.metropolis.point_classes and point_substeps on SMALL: every point lies in one class, the
+    solutes alone in the last; no face, bending vertex term (a vertex with its neighbours) or edge
+    holds two movers of a class; each local term is the sum of its elements; the change of the
+    elements a mover owns is the change of the local energy when that mover alone moves (to
+    1e-9), the first stage's test; and the substeps run, with one substep's force sum the force
+    at the start and an accepted count of at most the point moves."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from sibm import metropolis
+    from sibm.builder import build
+    from sibm.mesh import closed_rings
+    from sibm.terms import LOCAL_FORMS
+
+    data = {section: dict(values) for section, values in SMALL.items()}
+    data["membrane"]["slip"] = slip
+    data["time"].update(scheme="multirate", dt=1.0, slip_noise="independent")
+    data["multirate"] = {"slip_metropolis": True, "slip_test": "point"}
+    sim = build(parse_config(data))
+    system, kT, n_v, n_p = sim.system, sim.fluid.kT, sim.system.n_membrane, sim.system.n_solutes
+    masks, owners = metropolis.point_classes(system)
+    n = n_v + n_p
+    assert np.all(masks.sum(axis=0) == 1) and np.all(masks[-1, n_v:] == 1) and not masks[-1, :n_v].any()
+    for group in (np.asarray(system.mesh.faces), closed_rings(system.mesh), np.asarray(system.mesh.edges)):
+        held = np.where(group >= 0, np.concatenate([masks[:-1], np.zeros((len(masks) - 1, 1))], axis=1)[:, group], 0)
+        assert held.sum(axis=-1).max() == 1  # (classes, elements): at most one mover each
+    local, rest = metropolis.split_local(system)
+    assert [t.name for t in local.terms] == ["bending", "tension", "shear"]
+    assert "bending" not in [t.name for t in rest.terms] and "scale" in [t.name for t in rest.terms]
+    X = jnp.asarray(sim.X0) + 0.3 * jax.random.normal(jax.random.key(1), sim.X0.shape)
+    values = lambda Y: [LOCAL_FORMS[t.name].values(system.split(Y), t.params, 0.0) for t in local.terms]  # noqa: E731
+    for term, v in zip(local.terms, values(X)):
+        np.testing.assert_allclose(float(jnp.sum(v)), float(term(system.split(X), 0.0)), rtol=1e-13)
+    for c in range(len(masks) - 1):
+        Y = X + 0.05 * jax.random.normal(jax.random.key(10 + c), X.shape) * masks[c][:, None]
+        change = sum(np.asarray(jax.ops.segment_sum(b - a, jnp.asarray(o[c]), n + 1))[:n]
+                     for a, b, o in zip(values(X), values(Y), owners))
+        np.testing.assert_array_equal(change[masks[c] == 0], 0.0)
+        for i in np.flatnonzero(masks[c]):
+            alone = float(local.energy(X.at[i].set(Y[i])) - local.energy(X))
+            np.testing.assert_allclose(change[i], alone, rtol=1e-9, atol=1e-9 * kT)
+    stepper = sim.stepper
+    run = jax.jit(lambda X, keys: stepper.metropolis_substeps(system, X, keys, 0.0, 0.05))
+    X0 = jnp.asarray(sim.X0)
+    _, F_sum, _ = run(X0, jax.random.split(jax.random.key(2), 1))
+    F0 = np.asarray(system.forces(X0, 0.0))
+    np.testing.assert_allclose(np.asarray(F_sum), F0, rtol=1e-12, atol=1e-12 * np.abs(F0).max())
+    Y, _, accepted = run(X0, jax.random.split(jax.random.key(2), 4))
+    assert np.all(np.isfinite(np.asarray(Y))) and 0 < int(accepted) <= 4 * n
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("slip, substeps, ns", [("isotropic", 40, 2000), ("normal", 20, 3000)])
+@pytest.mark.parametrize("slip, substeps, ns, slip_test", [("isotropic", 40, 2000, "class"), ("normal", 20, 3000, "class"),
+                                                           ("isotropic", 26, 2000, "point")])
 def test_the_metropolis_adjusted_slip_substeps_alone_sample_the_monte_carlo_equilibrium(small_monte_carlo, slip,
-                                                                                      substeps, ns):
+                                                                                      substeps, ns, slip_test):
     """examples/multirate_slip_alone.py --metropolis on SMALL from the Monte Carlo reference's
     last state (the first 200 ns dropped): the shear and bending energies within 3 SE of it.
     Measured from the last state of a 20 000-move chain and against it, seed 1: isotropic, 40
@@ -195,7 +250,9 @@ def test_the_metropolis_adjusted_slip_substeps_alone_sample_the_monte_carlo_equi
     tilt, so slowly that from the icosphere (shear energy 0) 2000 ns read z = −2.6 (seed 1), with
     a shear energy still rising over 3000 ns with seed 2: hence the equilibrium start. Without the proposal
     ratio q(Y→X)/q(X→Y) the isotropic run's acceptance fell to 0.09 and its shear energy to 28.4 ±
-    0.2 k_BT."""
+    0.2 k_BT. The point-by-point test (multirate.slip_test = "point", the rule's 26 substeps) with
+    isotropic slip; with normal slip it is not here: seed 1 over 3000 ns read shear z = +3.7, and
+    whether its σA runs high is open (docs/multirate.md, "The point-by-point test")."""
     from sibm.builder import build
 
     reference, X_mc = small_monte_carlo
@@ -203,8 +260,9 @@ def test_the_metropolis_adjusted_slip_substeps_alone_sample_the_monte_carlo_equi
     data = {section: dict(values) for section, values in SMALL.items()}
     data["membrane"]["slip"] = slip
     data["time"].update(scheme="multirate", dt=1.0, slip_noise="independent")
+    data["multirate"] = {"slip_metropolis": True, "slip_test": slip_test, "slip_substeps": substeps}
     sim = build(parse_config(data))
-    records, n, acceptance = example.metropolis_slip(sim, X_mc, ns, seed=1, substeps=substeps)
+    records, n, acceptance = example.metropolis_slip(sim, X_mc, ns, seed=1)
     assert n == substeps and 0.5 < acceptance < 1
     names = [term.name for term in sim.system.terms]
     for name in ("shear", "bending"):

@@ -150,7 +150,7 @@ def build(config: RunConfig) -> Simulation:
                        tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
                        fluid_corrections=cfg.multirate.fluid_corrections,
                        midpoint_interpolation=cfg.multirate.midpoint_interpolation,
-                       slip_metropolis=cfg.metropolis_slip)
+                       slip_metropolis=cfg.metropolis_slip, slip_test=cfg.multirate.slip_test)
     if cfg.time.scheme == "implicit":
         options = dict(tolerance=cfg.implicit.tolerance, max_iterations=cfg.implicit.max_iterations,
                        slip_substeps=cfg.implicit.slip_substeps, divergence_correction=cfg.implicit.divergence_correction,

@@ -363,10 +363,11 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
     def predicted(X):
         """The acceptance the δt³ law predicts at X, as text."""
         from sibm.metropolis import predicted_slip_acceptance
-        from sibm.stability import class_cubed_traces
+        from sibm.stability import class_cubed_traces, point_cubed_traces
 
+        traces = point_cubed_traces if st.slip_test == "point" else class_cubed_traces
         try:
-            return f"{predicted_slip_acceptance(class_cubed_traces(st.system, X, st.slip_classes), delta):.3g}"
+            return f"{predicted_slip_acceptance(traces(st.system, X, st.slip_classes), delta):.3g}"
         except ValueError as error:
             return f"not predicted ({error})"
 
@@ -377,7 +378,8 @@ def _check_multirate(sim, state, probe_steps: int) -> int:
         how = (f"the automatic number aims at {TARGET_ACCEPTANCE:g} at the config's initial positions"
                if cfg.multirate.slip_substeps is None else "multirate.slip_substeps is set")
         classes = f"{len(st.slip_classes)} class{'es' if len(st.slip_classes) > 1 else ''}"
-        print(f"multirate: Metropolis-adjusted slip substeps over {classes}: acceptance {predicted(state.X)} "
+        tests = ", each point tested by itself (the first stage's acceptance)" if st.slip_test == "point" else ""
+        print(f"multirate: Metropolis-adjusted slip substeps over {classes}{tests}: acceptance {predicted(state.X)} "
               f"predicted at the start by the dt^3 law (docs/multirate.md); {how}")
     if st.system.slip == "normal" and finer and not st.slip_metropolis:  # the Metropolis test keeps them exact
         chosen = "the automatic number follows the isotropic rule"

@@ -193,6 +193,15 @@ class MultirateConfig(_Section):
                                   "the acceptance; default: true for normal slip on a membrane whose mean edge is "
                                   "below the kernel width c with thermal fluctuations (where the unadjusted substeps "
                                   "ran the 2562-vertex shear energy 0.8 % hot, docs/stability.md), false otherwise")
+    slip_test: Literal["class", "point"] = Field("class", description="with multirate.slip_metropolis, how the "
+                                                 "moves are tested: 'class', one test per colour class; 'point', "
+                                                 "classes of vertices no two of which share a face, a bending "
+                                                 "vertex term or an edge, each vertex with its own test of its own "
+                                                 "elements' energy and the moves kept then tested together for the "
+                                                 "terms of no local form (the scale term, Θ), the solutes one class "
+                                                 "tested whole: exact too, and far fewer substeps for the same "
+                                                 "acceptance (docs/multirate.md, \"The point-by-point test\"); "
+                                                 "experimental")
 
 
 class OutputConfig(_Section):
@@ -325,6 +334,10 @@ class RunConfig(_Section):
         if self.multirate.slip_metropolis and self.time.scheme == "multirate" and not self.fluid.thermal:
             raise ValueError("multirate.slip_metropolis = true: the Metropolis test samples the thermal equilibrium, "
                              "needs fluid.thermal = true")
+        if self.multirate.slip_test == "point" and self.time.scheme == "multirate" and not (
+                self.metropolis_slip and self.membrane.enabled):
+            raise ValueError("multirate.slip_test = 'point': tests the Metropolis-adjusted moves of the membrane's "
+                             "vertices point by point, needs multirate.slip_metropolis and a membrane")
         for key in ("fluid_corrections", "midpoint_interpolation"):
             value = getattr(self.multirate, key)
             if value and self.time.scheme == "multirate" and not self.solves:

@@ -416,14 +416,16 @@ def multirate_slip_substeps(system: ImmersedSystem, X, dt: float, kernel_width: 
     return max(2, 2 * int(np.ceil(needed / 2)))
 
 
-def metropolis_slip_substeps(system: ImmersedSystem, X, dt: float, classes) -> int:
-    """The smallest even n (at least 2) whose Metropolis-adjusted class moves of δt = Δt/n have
+def metropolis_slip_substeps(system: ImmersedSystem, X, dt: float, classes, slip_test: str = "class") -> int:
+    """The smallest even n (at least 2) whose Metropolis-adjusted moves of δt = Δt/n have
     :func:`sibm.metropolis.predicted_slip_acceptance` ≥ :data:`sibm.metropolis.TARGET_ACCEPTANCE`
-    at X, from :func:`sibm.stability.class_cubed_traces` of ``classes``: the acceptance falls
-    with δt³ tr(A_c³), so this number follows the class sizes and the energy's stiffness."""
-    from sibm.stability import class_cubed_traces
+    at X, from :func:`sibm.stability.class_cubed_traces` of ``classes`` (or with the point test
+    :func:`sibm.stability.point_cubed_traces`, the mean over the points of their own tests' first
+    stage): the acceptance falls with δt³ tr(A³), so this number follows the class sizes and the
+    energy's stiffness."""
+    from sibm.stability import class_cubed_traces, point_cubed_traces
 
-    traces = class_cubed_traces(system, X, classes)
+    traces = (point_cubed_traces if slip_test == "point" else class_cubed_traces)(system, X, classes)
     if not np.all(np.isfinite(traces) & (traces >= 0)):
         raise ConfigError(f"multirate.slip_substeps: the Metropolis rule needs tr(A_c³) ≥ 0 for each class at the "
                           f"initial positions, and they are {traces} (forces not finite there, or a Hessian far from "
@@ -474,31 +476,45 @@ class MultirateStepper(FluidSolveStepper):
     With ``slip_metropolis`` each slip substep is instead a Metropolis-adjusted Langevin move of
     each class of ``slip_classes`` in turn, with fresh noise (:mod:`sibm.metropolis`): the slip
     part alone then keeps exp(−Ẽ/k_BT) exactly at any δt, and ``State.slip_acceptance`` is the
-    fraction of the step's class moves accepted."""
+    fraction of the step's class moves accepted. With ``slip_test = "point"`` the classes are
+    those of :func:`sibm.metropolis.point_classes` and each point of a class has its own test
+    (:func:`sibm.metropolis.point_substeps`); the acceptance is then the fraction of point moves."""
 
     scheme: ClassVar[str] = "multirate"
     slip_substeps: int = _static(default=2)
     fluid_solve: bool = _static(default=False)
     slip_metropolis: bool = _static(default=False)
+    slip_test: str = _static(default="class")
     slip_classes: Optional[jnp.ndarray] = None  # (classes, points) masks (sibm.metropolis.slip_classes)
+    slip_owners: Optional[tuple] = None  # with the point test (sibm.metropolis.point_classes)
 
     @classmethod
     def create(cls, fluid: Fluid, system: ImmersedSystem, dt: float, slip_substeps: Optional[int] = None, X=None,
                fluid_solve: Optional[bool] = None, tolerance: float = TOLERANCE, max_iterations: int = MAX_ITERATIONS,
                fluid_corrections: int = 0, midpoint_interpolation: Optional[bool] = None,
-               slip_metropolis: bool = False):
+               slip_metropolis: bool = False, slip_test: str = "class"):
         """The step at Δt = ``dt``; without ``slip_substeps``, :func:`multirate_slip_substeps` at
         ``X`` (required then), or with ``slip_metropolis`` :func:`metropolis_slip_substeps`;
         ``fluid_solve`` by default for normal slip, and for a mesh finer than the kernel at ``X``
         (:func:`mesh_finer_than_kernel`; as ``RunConfig.solves``); ``midpoint_interpolation``
         (:class:`FluidSolveStepper`) by default where the fluid is solved on a mesh finer than the
-        kernel; ``slip_metropolis`` needs thermal fluctuations."""
+        kernel; ``slip_metropolis`` needs thermal fluctuations, and ``slip_test = "point"``
+        (:func:`sibm.metropolis.point_substeps`) needs ``slip_metropolis`` and a membrane."""
         if slip_metropolis and not fluid.thermal:
             raise ValueError("slip_metropolis: the Metropolis test samples exp(−Ẽ/k_BT), it needs thermal fluctuations")
+        if slip_test not in ("class", "point"):
+            raise ValueError(f"slip_test = {slip_test!r}: must be 'class' or 'point'")
+        if slip_test == "point" and not (slip_metropolis and system.n_membrane):
+            raise ValueError("slip_test = 'point': tests the Metropolis-adjusted moves of membrane vertices point by point, "
+                             "it needs slip_metropolis and a membrane")
+        classes, owners = None, None
+        if slip_metropolis:
+            classes, owners = (metropolis.point_classes(system) if slip_test == "point"
+                               else (metropolis.slip_classes(system), None))
         if slip_substeps is None:
             if X is None:
                 raise ValueError("MultirateStepper.create: give slip_substeps, or X for the automatic number")
-            slip_substeps = (metropolis_slip_substeps(system, X, dt, metropolis.slip_classes(system)) if slip_metropolis
+            slip_substeps = (metropolis_slip_substeps(system, X, dt, classes, slip_test) if slip_metropolis
                              else multirate_slip_substeps(system, X, dt, fluid.kernel_width))
         if int(slip_substeps) != slip_substeps or slip_substeps < 2 or slip_substeps % 2:
             raise ValueError(f"slip_substeps = {slip_substeps!r}: must be an even integer ≥ 2")
@@ -514,8 +530,9 @@ class MultirateStepper(FluidSolveStepper):
         return cls(fluid, explicit.dt, explicit.coefficients, system, tolerance=float(tolerance),
                    max_iterations=int(max_iterations), slip_substeps=int(slip_substeps),
                    fluid_corrections=int(fluid_corrections), midpoint_interpolation=bool(midpoint_interpolation),
-                   fluid_solve=bool(fluid_solve), slip_metropolis=bool(slip_metropolis),
-                   slip_classes=jnp.asarray(metropolis.slip_classes(system)) if slip_metropolis else None)
+                   fluid_solve=bool(fluid_solve), slip_metropolis=bool(slip_metropolis), slip_test=slip_test,
+                   slip_classes=None if classes is None else jnp.asarray(classes),
+                   slip_owners=None if owners is None else tuple(jnp.asarray(o) for o in owners))
 
     def init(self, X, u_hat=None) -> State:
         state = super().init(X, u_hat) if self.fluid_solve else ExplicitStepper.init(self, X, u_hat)
@@ -536,6 +553,14 @@ class MultirateStepper(FluidSolveStepper):
         (X, xi, F_sum), _ = jax.lax.scan(substep, (X, xi, jnp.zeros_like(X)), keys)
         return X, xi, F_sum
 
+    def metropolis_substeps(self, system, X, keys, t, delta):
+        """The Metropolis-adjusted substeps of δt = ``delta``, one per key, by class or point by
+        point (``slip_test``); returns (X, the sum of the forces, the moves accepted)."""
+        kT = self.fluid.kT
+        if self.slip_test == "point":
+            return metropolis.point_substeps(system, kT, delta, X, keys, self.slip_classes, self.slip_owners, t)
+        return metropolis.substeps(system, kT, delta, X, keys, self.slip_classes, t)
+
     def draw_keys(self, key, next_key):
         """The keys of the slip draws 𝒩_0 … 𝒩_n of a step: fold_in(points key, j) for j < n, and
         for 𝒩_n the next step's 𝒩_0 key (the points key is the second half of split(key))."""
@@ -548,13 +573,13 @@ class MultirateStepper(FluidSolveStepper):
         this step's last substep)."""
         if next_key is None:
             raise ValueError("the multirate step needs the next step's key (sibm.integrator.advance passes it)")
-        n, t, kT = self.slip_substeps, state.step * self.dt, self.fluid.kT
+        n, t = self.slip_substeps, state.step * self.dt
         delta = self.dt / n
         key_fluid = jax.random.split(key)[0]
         draws = self.draw_keys(key, next_key)
         system = self.system.with_neighbour_lists(state.X)  # built once, for the step's substeps
         if self.slip_metropolis:
-            X, F_sum, accepted = metropolis.substeps(system, kT, delta, state.X, draws[: n // 2], self.slip_classes, t)
+            X, F_sum, accepted = self.metropolis_substeps(system, state.X, draws[: n // 2], t, delta)
         else:
             xi = jax.random.normal(draws[0], state.X.shape)
             X, xi, F_sum = self.subcycle_slip(system, state.X, xi, draws[1: n // 2 + 1], t, delta)
@@ -568,8 +593,9 @@ class MultirateStepper(FluidSolveStepper):
         else:
             u_next, dX_fluid = self.fluid_update(state.u_hat, key_fluid, F_sum / (n // 2), stencil)
         if self.slip_metropolis:
-            X, _, more = metropolis.substeps(system, kT, delta, X + dX_fluid, draws[n // 2: n], self.slip_classes, t)
-            acceptance = (accepted + more) / (n * self.slip_classes.shape[0])
+            X, _, more = self.metropolis_substeps(system, X + dX_fluid, draws[n // 2: n], t, delta)
+            moves = self.slip_classes.shape[1] if self.slip_test == "point" else self.slip_classes.shape[0]
+            acceptance = (accepted + more) / (n * moves)
             return State(u_next, X, state.step + 1, solver, acceptance)
         X, _, _ = self.subcycle_slip(system, X + dX_fluid, xi, draws[n // 2 + 1:], t, delta)
         return State(u_next, X, state.step + 1, solver)

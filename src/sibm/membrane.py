@@ -41,16 +41,27 @@ def integrated_mean_curvature(X, mesh: Mesh):
     return jnp.zeros(X.shape[0]).at[mesh.edges].add(jnp.stack([quarter, quarter], axis=1))
 
 
+def bending_energies(X, mesh: Mesh, kappa_b):
+    """The vertex terms 2 κ_b M_i² / A_i of :func:`bending_energy`, shape (V,): term i depends on
+    vertex i and its neighbours only (:func:`sibm.mesh.closed_rings`)."""
+    M = integrated_mean_curvature(X, mesh)
+    return 2.0 * kappa_b * M**2 / vertex_areas(X, mesh)
+
+
 def bending_energy(X, mesh: Mesh, kappa_b):
     """Helfrich energy (2.4), (κ_b/2) ∫ H² dA with H = c₁ + c₂, discretized after Jülicher as
     (κ_b/2) Σ_i (2 M_i / A_i)² A_i = 2 κ_b Σ_i M_i² / A_i with barycentric vertex areas A_i."""
-    M = integrated_mean_curvature(X, mesh)
-    return 2.0 * kappa_b * jnp.sum(M**2 / vertex_areas(X, mesh))
+    return jnp.sum(bending_energies(X, mesh, kappa_b))
+
+
+def tension_energies(X, mesh: Mesh, sigma):
+    """The face terms σ A_f of :func:`tension_energy`, shape (F,)."""
+    return sigma * face_areas(X, mesh)
 
 
 def tension_energy(X, mesh: Mesh, sigma):
     """Surface tension energy (2.5), σ × total area."""
-    return sigma * jnp.sum(face_areas(X, mesh))
+    return jnp.sum(tension_energies(X, mesh, sigma))
 
 
 class Reference(NamedTuple):
@@ -79,10 +90,15 @@ def reference_geometry(Z, mesh: Mesh) -> Reference:
     return Reference(jnp.linalg.inv(G0), 0.5 * jnp.sqrt(jnp.linalg.det(G0)))
 
 
+def area_energies(X, mesh: Mesh, sigma, reference: Reference, m):
+    """The face terms σ |(A_f − A₀,f)/A₀,f|^m A₀,f of :func:`area_energy`, shape (F,)."""
+    A = face_areas(X, mesh)
+    return sigma * jnp.abs((A - reference.area) / reference.area) ** m * reference.area
+
+
 def area_energy(X, mesh: Mesh, sigma, reference: Reference, m):
     """Generalized area energy (2.6), σ Σ_f |(A_f − A₀,f)/A₀,f|^m A₀,f, with exponent m ≥ 1."""
-    A = face_areas(X, mesh)
-    return sigma * jnp.sum(jnp.abs((A - reference.area) / reference.area) ** m * reference.area)
+    return jnp.sum(area_energies(X, mesh, sigma, reference, m))
 
 
 def shear_stretch_invariant(X, mesh: Mesh, reference: Reference):
@@ -92,10 +108,15 @@ def shear_stretch_invariant(X, mesh: Mesh, reference: Reference):
     return trace * reference.area / face_areas(X, mesh) - 2.0
 
 
+def shear_energies(X, mesh: Mesh, kappa_s, reference: Reference):
+    """The face terms (κ_s/2)[tr(G G₀⁻¹)(det G/det G₀)^{−½} − 2] A₀,f of :func:`shear_energy`, (F,)."""
+    return 0.5 * kappa_s * shear_stretch_invariant(X, mesh, reference) * reference.area
+
+
 def shear_energy(X, mesh: Mesh, kappa_s, reference: Reference):
     """2-D neo-Hookean shear energy (2.9), (κ_s/2) Σ_f [tr(G G₀⁻¹)(det G/det G₀)^{−½} − 2] A₀,f.
 
     The q-integral of (det G₀)^½ over a linear triangle is its reference area A₀ (docs/membrane/shear.md).
     Small simple shear γ costs ½ κ_s γ² A₀: the shear modulus is κ_s.
     """
-    return 0.5 * kappa_s * jnp.sum(shear_stretch_invariant(X, mesh, reference) * reference.area)
+    return jnp.sum(shear_energies(X, mesh, kappa_s, reference))

@@ -46,25 +46,46 @@ def mesh_from_faces(faces) -> Mesh:
 
 
 def vertex_colouring(mesh: Mesh) -> np.ndarray:
-    """A colour per vertex (0, 1, …), no two adjacent vertices alike, by DSatur (Brélaz 1979):
-    colour next the vertex whose neighbours show the most distinct colours (ties: the most
-    uncoloured neighbours), with the least colour its neighbours leave. Four or five colours on
-    the icospheres of levels 1–5 (a triangulation with odd-degree vertices needs at least four)."""
-    n_v = mesh.n_vertices
-    neighbours = [[] for _ in range(n_v)]
-    for i, j in np.asarray(mesh.edges):
-        neighbours[i].append(j)
-        neighbours[j].append(i)
-    colour = np.full(n_v, -1)
-    seen = [set() for _ in range(n_v)]
-    saturation, uncoloured = np.zeros(n_v), np.array([len(nb) for nb in neighbours], dtype=float)
-    for _ in range(n_v):
-        v = int(np.argmax(np.where(colour < 0, saturation * n_v + uncoloured, -1.0)))
-        colour[v] = next(c for c in range(n_v) if c not in seen[v])
+    """A colour per vertex (0, 1, …), no two adjacent vertices alike (:func:`dsatur` on the edges):
+    four or five colours on the icospheres of levels 1–5 (a triangulation with odd-degree vertices
+    needs at least four)."""
+    return dsatur(mesh.n_vertices, np.asarray(mesh.edges))
+
+
+def dsatur(n: int, pairs) -> np.ndarray:
+    """A colour per node 0 … n−1, no two nodes of a pair in ``pairs`` (an (M, 2) array) alike, by
+    DSatur (Brélaz 1979): colour next the node whose neighbours show the most distinct colours
+    (ties: the most uncoloured neighbours), with the least colour its neighbours leave."""
+    neighbours = [set() for _ in range(n)]
+    for i, j in np.asarray(pairs).reshape(-1, 2):
+        if i != j:
+            neighbours[i].add(j)
+            neighbours[j].add(i)
+    colour = np.full(n, -1)
+    seen = [set() for _ in range(n)]
+    saturation, uncoloured = np.zeros(n), np.array([len(nb) for nb in neighbours], dtype=float)
+    for _ in range(n):
+        v = int(np.argmax(np.where(colour < 0, saturation * n + uncoloured, -1.0)))
+        colour[v] = next(c for c in range(n) if c not in seen[v])
         for u in neighbours[v]:
             seen[u].add(colour[v])
             saturation[u], uncoloured[u] = len(seen[u]), uncoloured[u] - 1
     return colour
+
+
+def closed_rings(mesh: Mesh) -> np.ndarray:
+    """Each vertex and its neighbours, (V, 1 + the largest degree), the vertex first, padded with
+    −1: the vertices a vertex term of the bending energy depends on
+    (:func:`sibm.membrane.bending_energies`)."""
+    n_v = mesh.n_vertices
+    rings = [[i] for i in range(n_v)]
+    for i, j in np.asarray(mesh.edges):
+        rings[i].append(j)
+        rings[j].append(i)
+    out = np.full((n_v, max(len(r) for r in rings)), -1)
+    for i, ring in enumerate(rings):
+        out[i, :len(ring)] = ring
+    return out
 
 
 ICOSPHERE_VERTEX_COUNTS = {level: 10 * 4**level + 2 for level in range(7)}

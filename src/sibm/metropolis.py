@@ -19,6 +19,8 @@ respect to the Gibbs law on each set of states that share the non-movers' positi
 movers' coordinates across their lines.
 """
 
+from dataclasses import replace
+from itertools import combinations
 from statistics import NormalDist
 
 import jax
@@ -26,7 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm.energy import ImmersedSystem
-from sibm.mesh import vertex_colouring
+from sibm.mesh import dsatur, vertex_colouring
+from sibm.terms import LOCAL_FORMS
 
 
 def slip_classes(system: ImmersedSystem) -> np.ndarray:
@@ -44,17 +47,20 @@ def slip_classes(system: ImmersedSystem) -> np.ndarray:
 
 
 def accepts(log_ratio, key):
-    """The Metropolis–Hastings test: whether log u < ``log_ratio`` for u uniform on (0, 1); a
-    non-finite ratio (a proposal whose energy overflowed) is rejected."""
+    """The Metropolis–Hastings test of each entry of ``log_ratio``: whether log u < it for u
+    uniform on (0, 1), independent per entry; a non-finite ratio (a proposal whose energy
+    overflowed) is rejected."""
     log_ratio = jnp.where(jnp.isfinite(log_ratio), log_ratio, -jnp.inf)
-    return jnp.log(jax.random.uniform(key, (), jnp.float64)) < log_ratio
+    return jnp.log(jax.random.uniform(key, jnp.shape(log_ratio), jnp.float64)) < log_ratio
 
 
 def proposal(system: ImmersedSystem, kT: float, dt: float, X, gradient, mask, draw, energy_and_gradient):
     """The Euler–Maruyama proposal over δt = ``dt`` for the points in ``mask`` from X, with the
     standard normal ``draw``: Y = X + δt Υ⁻¹(X)F(X) + √(2k_BTδt Υ⁻¹(X)) 𝒩 on the movers (F = −∇Ẽ,
-    ``gradient`` = ∇Ẽ(X)). Returns Y, Ẽ(Y), ∇Ẽ(Y), log q(Y→X) − log q(X→Y), and the draw that
-    proposes X from Y (module docstring: Υ⁻¹ of the movers is the same at Y)."""
+    ``gradient`` = ∇Ẽ(X); ``energy_and_gradient(Y)`` returns Ẽ(Y), or any value, and ∇Ẽ(Y)).
+    Returns Y, that value at Y, ∇Ẽ(Y), the terms of log q(Y→X) − log q(X→Y) coordinate by
+    coordinate (the proposal is a product over them; their sum is the ratio), and the draw that proposes X from Y (module docstring: Υ⁻¹ of the
+    movers is the same at Y)."""
     movers = mask[:, None] > 0
     on_movers = lambda v: jnp.where(movers, v, 0.0)  # noqa: E731  (a non-mover's NaN stays out)
     apply, noise = system.slip_operators(X)
@@ -65,7 +71,7 @@ def proposal(system: ImmersedSystem, kT: float, dt: float, X, gradient, mask, dr
     energy_Y, gradient_Y = energy_and_gradient(Y)
     apply_Y, _ = system.slip_operators(Y)
     reverse = -move - on_movers(apply_Y(-gradient_Y, dt))  # the noise that takes Y back to X
-    log_q_ratio = -0.5 * jnp.sum((reverse ** 2 - forward ** 2) / variance)
+    log_q_ratio = -0.5 * (reverse ** 2 - forward ** 2) / variance
     return Y, energy_Y, gradient_Y, log_q_ratio, reverse / jnp.sqrt(variance)
 
 
@@ -75,7 +81,7 @@ def class_move(system: ImmersedSystem, kT: float, dt: float, X, energy, gradient
     key_draw, key_test = jax.random.split(key)
     Y, energy_Y, gradient_Y, log_q_ratio, _ = proposal(
         system, kT, dt, X, gradient, mask, jax.random.normal(key_draw, X.shape), energy_and_gradient)
-    accepted = accepts(-(energy_Y - energy) / kT + log_q_ratio, key_test)
+    accepted = accepts(-(energy_Y - energy) / kT + jnp.sum(log_q_ratio), key_test)
     pick = lambda a, b: jnp.where(accepted, a, b)  # noqa: E731
     return pick(Y, X), pick(energy_Y, energy), pick(gradient_Y, gradient), accepted
 
@@ -100,6 +106,111 @@ def substeps(system: ImmersedSystem, kT: float, dt: float, X, keys, masks, t):
         return (X, energy, gradient, accepted, F_sum), None
 
     start = (X, *energy_and_gradient(X), jnp.asarray(0, jnp.int64), jnp.zeros_like(X))
+    (X, _, _, accepted, F_sum), _ = jax.lax.scan(substep, start, keys)
+    return X, F_sum, accepted
+
+
+def split_local(system: ImmersedSystem):
+    """(``system`` with only its terms that have a :class:`sibm.terms.LocalForm`, ``system`` with
+    only the others), each in the system's order."""
+    local = tuple(term for term in system.terms if term.name in LOCAL_FORMS)
+    rest = tuple(term for term in system.terms if term.name not in LOCAL_FORMS)
+    return replace(system, terms=local), replace(system, terms=rest)
+
+
+def point_classes(system: ImmersedSystem):
+    """The classes of ``multirate.slip_test = "point"`` and who owns what in them: (masks, owners).
+
+    masks (classes, points): classes of membrane vertices no two of which lie in one element of a
+    local term (:data:`sibm.terms.LOCAL_FORMS`: a face, or a vertex with its neighbours for the
+    bending energy) or on one edge (so that no mover's normal depends on another mover), by
+    :func:`sibm.mesh.dsatur`, and a last class of all the solutes. owners: per local term of
+    ``system``, (classes, elements) the index of the one mover of each class in each element, or
+    the number of points where the element holds none."""
+    n_v, n_p = system.n_membrane, system.n_solutes
+    n = n_v + n_p
+    incidences = [np.asarray(LOCAL_FORMS[term.name].incidence(term.params)) for term in split_local(system)[0].terms]
+    pairs = [np.asarray(system.mesh.edges)]
+    for incidence in incidences:
+        for a, b in combinations(range(incidence.shape[1]), 2):
+            both = (incidence[:, a] >= 0) & (incidence[:, b] >= 0)
+            pairs.append(np.stack([incidence[both, a], incidence[both, b]], axis=1))
+    colour = dsatur(n_v, np.concatenate(pairs))
+    n_classes = colour.max() + 1
+    masks = np.zeros((n_classes + (n_p > 0), n))
+    masks[colour, np.arange(n_v)] = 1.0
+    masks[n_classes:, n_v:] = 1.0
+    owners = []
+    for incidence in incidences:
+        colours = np.where(incidence >= 0, np.concatenate([colour, [-1]])[incidence], -1)  # (elements, k)
+        owner = np.full((masks.shape[0], incidence.shape[0]), n)
+        for c in range(n_classes):
+            here = colours == c
+            if np.any(here.sum(axis=1) > 1):
+                raise AssertionError("point_classes: an element holds two movers of one class")
+            rows, cols = np.nonzero(here)
+            owner[c, rows] = incidence[rows, cols]
+        owners.append(owner)
+    return masks, tuple(owners)
+
+
+def point_substeps(system: ImmersedSystem, kT: float, dt: float, X, keys, masks, owners, t):
+    """As :func:`substeps`, with the point-by-point test of :func:`point_classes`' classes
+    (docs/multirate.md, "The point-by-point test"). In each substep the solutes move first as one
+    class (:func:`class_move`, Ẽ of the terms without a local form: the local ones do not depend
+    on them); then each membrane class, in two stages: each mover i is proposed along its own
+    line with the drift of the local terms Ẽ_loc and accepted or not by its own test, of its own
+    elements' energy change; the moves kept are then accepted together with probability
+    min(1, exp(−ΔẼ_rest/k_BT)), Ẽ_rest the terms without a local form. Returns (X, the sum of
+    the forces at the substeps' starts, the number of point moves accepted)."""
+    local, rest = split_local(system)
+    n = system.n_membrane + system.n_solutes
+
+    def elements(Y):
+        points = system.split(Y)
+        return tuple(LOCAL_FORMS[term.name].values(points, term.params, t) for term in local.terms)
+
+    local_energy = lambda Y: sum((jnp.sum(e) for e in elements(Y)), jnp.asarray(0.0))  # noqa: E731
+    local_gradient = jax.grad(local_energy)
+    elements_and_gradient = jax.value_and_grad(lambda Y: (local_energy(Y), elements(Y)), has_aux=True)
+    rest_energy = lambda Y: rest.energy(Y, t)  # noqa: E731
+    rest_and_gradient = jax.value_and_grad(rest_energy)
+
+    def membrane_move(carry, inputs):
+        X, gradient, parts, energy_rest, accepted = carry
+        mask, owner, key = inputs
+        key_draw, key_points, key_rest = jax.random.split(key, 3)
+        Y, (_, parts_Y), gradient_Y, log_q, _ = proposal(
+            system, kT, dt, X, gradient, mask, jax.random.normal(key_draw, X.shape), elements_and_gradient)
+        change = sum(jax.ops.segment_sum(e_Y - e, o, n + 1)[:n] for e_Y, e, o in zip(parts_Y, parts, owner))
+        ok = accepts(-change / kT + jnp.sum(log_q, axis=-1), key_points) & (mask > 0)
+        X_kept = jnp.where(ok[:, None], Y, X)
+        ok_owner = jnp.concatenate([ok, jnp.zeros(1, bool)])
+        parts_kept = tuple(jnp.where(ok_owner[o], e_Y, e) for e_Y, e, o in zip(parts_Y, parts, owner))
+        energy_kept = rest_energy(X_kept)
+        ok_rest = accepts(-(energy_kept - energy_rest) / kT, key_rest)
+        pick = lambda a, b: jax.tree_util.tree_map(lambda u, v: jnp.where(ok_rest, u, v), a, b)  # noqa: E731
+        X = pick(X_kept, X)
+        return (X, local_gradient(X), pick(parts_kept, parts), pick(energy_kept, energy_rest),
+                accepted + ok_rest * jnp.sum(ok)), None
+
+    def substep(carry, key):
+        X, gradient, parts, accepted, F_sum = carry
+        energy_rest, gradient_rest = rest_and_gradient(X)
+        F_sum = F_sum - gradient - gradient_rest
+        keys = jax.random.split(key, masks.shape[0])
+        if system.n_solutes:
+            X, energy_rest, _, ok = class_move(system, kT, dt, X, energy_rest, gradient_rest, masks[-1], keys[-1],
+                                               rest_and_gradient)
+            accepted = accepted + ok * system.n_solutes
+        n_membrane_classes = masks.shape[0] - (system.n_solutes > 0)
+        (X, gradient, parts, _, accepted), _ = jax.lax.scan(
+            membrane_move, (X, gradient, parts, energy_rest, accepted),
+            (masks[:n_membrane_classes], tuple(o[:n_membrane_classes] for o in owners), keys[:n_membrane_classes]))
+        return (X, gradient, parts, accepted, F_sum), None
+
+    (_, parts), gradient = elements_and_gradient(X)
+    start = (X, gradient, parts, jnp.asarray(0, jnp.int64), jnp.zeros_like(X))
     (X, _, _, accepted, F_sum), _ = jax.lax.scan(substep, start, keys)
     return X, F_sum, accepted
 

@@ -225,6 +225,42 @@ def class_cubed_traces(system, X, masks, t: float = 0.0, probes: int = CLASS_TRA
     return np.asarray(jnp.mean(_class_cube_samples(system, X, t, masks, z), axis=1))
 
 
+@jax.jit
+def _block_columns(system, X, t, masks):
+    """B H B Σ_{i∈c} e_{i,d} for each class c and direction d: (classes, 3, points, 3)."""
+    def columns(mask):
+        return jax.vmap(lambda d: _slip_rate_product(
+            system, X, t, (mask[:, None] * jnp.eye(3)[d]).reshape(-1)).reshape(X.shape))(jnp.arange(3))
+
+    return jax.lax.map(columns, masks)
+
+
+def point_cubed_traces(system, X, masks, t: float = 0.0) -> np.ndarray:
+    """tr(A_ii³) for each point i of the point-by-point test (``masks`` of
+    :func:`sibm.metropolis.point_classes`), which sets the spread of its own test: for a membrane
+    vertex A_ii = B_i H_ii B_i, the 3×3 block of its slip rates with every other point held, H the
+    Hessian of the terms with a local form (the first stage's energy), read off three products
+    per class (exact: no element holds two movers of a class, so H_ij = 0 between them); for each
+    solute, the class trace tr(A_c³) of the solutes' class under the other terms
+    (:func:`class_cubed_traces`), its joint test's."""
+    from sibm.metropolis import split_local
+
+    X = jnp.asarray(X)
+    masks = np.asarray(masks)
+    n_v, n_p = system.n_membrane, system.n_solutes
+    membrane = masks[: masks.shape[0] - (n_p > 0)]
+    local, rest = split_local(system)
+    columns = np.asarray(_block_columns(local, X, t, jnp.asarray(membrane, jnp.float64)))  # (classes, d, points, 3)
+    traces = np.zeros(n_v + n_p)
+    for c, mask in enumerate(membrane):
+        points = np.flatnonzero(mask)
+        blocks = np.transpose(columns[c][:, points, :], (1, 2, 0))  # (movers, 3, 3), column d = A e_d
+        traces[points] = np.sum(np.linalg.eigvalsh(0.5 * (blocks + np.transpose(blocks, (0, 2, 1)))) ** 3, axis=1)
+    if n_p:
+        traces[n_v:] = class_cubed_traces(rest, X, masks[-1:], t)[0]
+    return traces
+
+
 def implicit_margins(stepper, X, t: float = 0.0, tolerance: float = 1e-3, dense_below: Optional[int] = None
                      ) -> ImplicitMargins:
     """:class:`ImplicitMargins` at X by ARPACK (``scipy.sparse.linalg``) on the operators, applied

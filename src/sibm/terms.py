@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm.config import RunConfig
-from sibm.membrane import Reference, area_energy, bending_energy, shear_energy, tension_energy
-from sibm.mesh import Mesh, total_area
+from sibm.membrane import Reference, area_energies, bending_energies, shear_energies, tension_energies
+from sibm.mesh import Mesh, closed_rings, total_area
 from sibm.solutes import (
     CellGrid,
     NeighbourRule,
@@ -67,20 +67,60 @@ def _membrane_params(ctx: Context, modulus: str, power_law: Optional[bool] = Non
     return {"mesh": ctx.mesh, modulus: getattr(m, modulus), "reference": ctx.reference, "m": m.area_exponent}
 
 
+def bending_terms(points, p, t):
+    return bending_energies(points.membrane, p["mesh"], p["kappa_b"])
+
+
+def tension_terms(points, p, t):
+    return tension_energies(points.membrane, p["mesh"], p["sigma"])
+
+
+def area_terms(points, p, t):
+    return area_energies(points.membrane, p["mesh"], p["sigma"], p["reference"], p["m"])
+
+
+def shear_terms(points, p, t):
+    return shear_energies(points.membrane, p["mesh"], p["kappa_s"], p["reference"])
+
+
 def bending(points, p, t):
-    return bending_energy(points.membrane, p["mesh"], p["kappa_b"])
+    return jnp.sum(bending_terms(points, p, t))
 
 
 def tension(points, p, t):
-    return tension_energy(points.membrane, p["mesh"], p["sigma"])
+    return jnp.sum(tension_terms(points, p, t))
 
 
 def area(points, p, t):
-    return area_energy(points.membrane, p["mesh"], p["sigma"], p["reference"], p["m"])
+    return jnp.sum(area_terms(points, p, t))
 
 
 def shear(points, p, t):
-    return shear_energy(points.membrane, p["mesh"], p["kappa_s"], p["reference"])
+    return jnp.sum(shear_terms(points, p, t))
+
+
+class LocalForm(NamedTuple):
+    """A term written as a sum of element terms: ``values(points, params, t)``, one per element,
+    and ``incidence(params)``, the points each element depends on ((elements, k) indices into X,
+    padded with −1). The point-by-point Metropolis test (:mod:`sibm.metropolis`) needs it."""
+
+    values: Callable
+    incidence: Callable
+
+
+def _faces(p):
+    return np.asarray(p["mesh"].faces)
+
+
+LOCAL_FORMS = {
+    "bending": LocalForm(bending_terms, lambda p: closed_rings(p["mesh"])),
+    "tension": LocalForm(tension_terms, _faces),
+    "area": LocalForm(area_terms, _faces),
+    "shear": LocalForm(shear_terms, _faces),
+}
+"""The terms of :data:`TERMS` that are sums over the mesh's vertices or faces, by name, each the
+sum of its :class:`LocalForm`'s values; the others (the scale term of the total area, Θ, the well,
+the springs) are not written so."""
 
 
 def scale_entropy(points, p, t):
