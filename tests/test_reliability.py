@@ -25,14 +25,24 @@ def _files(folder):
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
 
 
-def test_a_run_compiles_its_block_once_and_once_more_for_a_shorter_last_block(tmp_path):
-    """60 steps in blocks of 14 (records every 2): blocks of 14, 14, 14, 14, 4 steps, two programs."""
-    config = load_config(TINY, ["time.steps=60", "output.checkpoint_every=14", "output.snapshot_every=14"])
+POINT_TEST = ["time.scheme=multirate", "multirate.slip_metropolis=true", "multirate.slip_test=point",
+              "membrane.enabled=true", "membrane.subdivisions=1", "membrane.radius=28", "confinement.kind=membrane",
+              "grid.N=12", "grid.L=93.75"]
+
+
+@pytest.mark.parametrize("scheme, steps, block", [([], 60, 14), (POINT_TEST, 8, 6)],
+                         ids=["explicit", "multirate-point-test"])
+def test_a_run_compiles_its_block_once_and_once_more_for_a_shorter_last_block(tmp_path, scheme, steps, block):
+    """60 steps in blocks of 14 (records every 2): blocks of 14, 14, 14, 14, 4 steps, two programs;
+    the same for the multirate step with the point-by-point slip test and its per-class owner tables
+    (8 steps, blocks 6 and 2)."""
+    config = load_config(TINY, [f"time.steps={steps}", f"output.checkpoint_every={block}",
+                                f"output.snapshot_every={block}", *scheme])
     before = simulate._cache_size()
     assert runfolder.start(config, tmp_path / "run", quiet=True).value == "done"
     assert simulate._cache_size() - before == 2
     series, _, _ = io.read_trajectory(tmp_path / "run")
-    np.testing.assert_array_equal(series["step"], np.arange(0, 61, 2))  # exactly time.steps, every record
+    np.testing.assert_array_equal(series["step"], np.arange(0, steps + 1, 2))  # exactly time.steps, every record
 
 
 def test_interrupted_before_the_first_record_the_folder_resumes(tmp_path, monkeypatch):

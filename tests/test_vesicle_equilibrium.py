@@ -2,12 +2,13 @@
 explicit and by the multirate step, and (slow) larger and stiffer ones, against the Monte Carlo
 reference of the same config (docs/theory.md, "SIBM against Monte Carlo"; docs/multirate.md)."""
 
+import numpy as np
 import pytest
 
 from sibm.cli import main
 from sibm.config import to_toml, parse_config
 from sibm.io import equilibrated_series, read_trajectory
-from sibm.statistics import compare
+from sibm.statistics import compare, mean_stderr
 
 # 42 vertices, 12 solutes, R ≈ 27 nm; σ = 3.5 × Table 2 so that the volume relaxes in ~50 ns,
 # κ_b = 5 k_BT, κ_s = 0.01 × Table 2; isotropic slip, whose stiffest mode relaxes at ≈ 24 /ns
@@ -33,9 +34,10 @@ def _run(tmp_path, name, data, **changes):
     return equilibrated_series(read_trajectory(tmp_path / name)[0], data["output"]["equilibration"])
 
 
-def _monte_carlo(tmp_path, data, moves):
+def _monte_carlo(tmp_path, data, moves, snapshot_every=None):
     return _run(tmp_path, "mc", data, time={"scheme": "mc", "dt": 1.0, "steps": moves},
-                output={"every": 5, "snapshot_every": moves, "checkpoint_every": moves, "equilibration": moves / 5})
+                output={"every": 5, "snapshot_every": snapshot_every or moves, "checkpoint_every": moves,
+                        "equilibration": moves / 5})
 
 
 def _assert_same_equilibrium(dynamic, reference, series=("radius", "energy_tension")):  # R_V and σA
@@ -46,13 +48,12 @@ def _assert_same_equilibrium(dynamic, reference, series=("radius", "energy_tensi
 
 @pytest.fixture(scope="module")
 def small_monte_carlo(tmp_path_factory):
-    """(equilibrated series, final positions) of 5000 Monte Carlo moves of SMALL, shared by the
-    tests of all schemes."""
-    import numpy as np
+    """(equilibrated series, final positions, run folder) of 5000 Monte Carlo moves of SMALL, shared
+    by the tests of all schemes; a snapshot every 100 moves (its correlation time is ~15 moves)."""
 
     folder = tmp_path_factory.mktemp("small_mc")
-    series = _monte_carlo(folder, SMALL, 5000)
-    return series, np.load(folder / "mc" / "checkpoint.npz")["X"]
+    series = _monte_carlo(folder, SMALL, 5000, snapshot_every=100)
+    return series, np.load(folder / "mc" / "checkpoint.npz")["X"], folder / "mc"
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +103,33 @@ def test_the_multirate_slip_substeps_alone_sample_the_monte_carlo_equilibrium(sm
         assert abs(c.z) < 3 and c.ks.p_value > 0.01, (name, c)
 
 
+def test_slip_alone_replicas_start_at_reference_snapshots_and_draw_their_own_noise(small_monte_carlo):
+    """examples/multirate_slip_alone.py --replicas: K snapshots of the reference spread evenly from
+    T0 on (an error naming the count when it holds fewer), run as one program in which each
+    replica draws its own keys: two replicas started at one state part at the first step."""
+    from sibm.builder import build
+    from sibm.config import ConfigError
+
+    _, _, folder = small_monte_carlo
+    example = _slip_alone_example()
+    _, snapshots, _ = read_trajectory(folder)
+    later = snapshots["time"] >= 1000.0
+    X = example.reference_snapshots(folder, 1000.0, 3)
+    every = np.concatenate([snapshots["membrane"], snapshots["solutes"]], axis=1)[later]
+    np.testing.assert_array_equal(X, every[[0, len(every) // 2, len(every) - 1]])
+    with pytest.raises(ConfigError, match=f"--replicas 99: .* holds {len(every)} snapshots from 1000 on"):
+        example.reference_snapshots(folder, 1000.0, 99)
+    data = {section: dict(values) for section, values in SMALL.items()}
+    data["time"].update(scheme="multirate", dt=1.0, slip_noise="independent")
+    data["multirate"] = {"slip_metropolis": True, "slip_substeps": 40}
+    sim = build(parse_config(data))
+    records, n, acceptance = example.metropolis_slip(sim, np.stack([X[0], X[0], X[1]]), 2, seed=1)
+    assert records.shape == (2, 3, len(sim.system.terms)) and n == 40 and 0.5 < acceptance < 1
+    assert np.all(records[0, 0] != records[0, 1])
+    mean, stderr = example.replica_mean(records[:, :, 0])
+    assert mean == pytest.approx(records[:, :, 0].mean()) and stderr > 0
+
+
 def _slip_alone_example():
     """The module examples/multirate_slip_alone.py."""
     import importlib.util
@@ -125,7 +153,6 @@ def test_the_metropolis_class_move_keeps_its_lines_and_forms_the_metropolis_hast
     with an acceptance in (0, 1]."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from sibm import metropolis
     from sibm.builder import build
@@ -192,7 +219,6 @@ def test_the_point_test_gives_each_element_one_mover_and_each_mover_its_own_ener
     at the start and an accepted count of at most the point moves."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from sibm import metropolis
     from sibm.builder import build
@@ -251,11 +277,11 @@ def test_the_metropolis_adjusted_slip_substeps_alone_sample_the_monte_carlo_equi
     a shear energy still rising over 3000 ns with seed 2: hence the equilibrium start. Without the proposal
     ratio q(Y→X)/q(X→Y) the isotropic run's acceptance fell to 0.09 and its shear energy to 28.4 ±
     0.2 k_BT. The point-by-point test (multirate.slip_test = "point", the rule's 26 substeps) with
-    isotropic slip; with normal slip it is not here: seed 1 over 3000 ns read shear z = +3.7, and
-    whether its σA runs high is open (docs/multirate.md, "The point-by-point test")."""
+    isotropic slip; with normal slip one chain is too slow a check (seed 1 over 3000 ns read shear
+    z = +3.7): the replica test below runs it."""
     from sibm.builder import build
 
-    reference, X_mc = small_monte_carlo
+    reference, X_mc, _ = small_monte_carlo
     example = _slip_alone_example()
     data = {section: dict(values) for section, values in SMALL.items()}
     data["membrane"]["slip"] = slip
@@ -268,6 +294,38 @@ def test_the_metropolis_adjusted_slip_substeps_alone_sample_the_monte_carlo_equi
     for name in ("shear", "bending"):
         c = compare(records[200:, names.index(name)], reference[f"energy_{name}"] / sim.fluid.kT)
         assert abs(c.z) < 3 and c.ks.p_value > 0.01, (name, c)
+
+
+@pytest.mark.slow
+def test_the_point_test_with_normal_slip_keeps_replicas_started_at_monte_carlo_states_at_its_means(
+        small_monte_carlo):
+    """A stationarity check (examples/multirate_slip_alone.py --replicas): 32 chains of the
+    normal-slip point test alone (6 substeps, the rule's) started at 32 Monte Carlo snapshots of
+    SMALL from move 1000 on, 2000 ns each: tension, shear and bending, averaged over the chains and
+    the run, within 3 SE of the Monte Carlo means, the SE from the spread of the chains' means (one
+    chain's autocorrelation-corrected SE is unreliable here: σA keeps an autocorrelation of 0.3 at
+    400 ns). Measured against another Monte Carlo run (6000 moves): σA 39.13 ± 0.44 against 39.79 ±
+    0.25 k_BT (z = −1.3), shear −0.9, bending −1.0, 1376 s beside two runs (docs/multirate.md); a
+    kernel whose own equilibrium had the 42.5 k_BT that single chains suggested would read ≈ 42.1
+    here (from that autocorrelation)."""
+    from sibm.builder import build
+
+    reference, _, folder = small_monte_carlo
+    example = _slip_alone_example()
+    data = {section: dict(values) for section, values in SMALL.items()}
+    data["membrane"]["slip"] = "normal"
+    data["time"].update(scheme="multirate", dt=1.0, slip_noise="independent")
+    data["multirate"] = {"slip_metropolis": True, "slip_test": "point", "slip_substeps": 6}
+    sim = build(parse_config(data))
+    X = example.reference_snapshots(folder, 1000.0, 32)
+    records, _, acceptance = example.metropolis_slip(sim, X, 2000, seed=1)
+    assert records.shape[:2] == (2000, 32) and 0.7 < acceptance < 0.95
+    names = [term.name for term in sim.system.terms]
+    for name in ("tension", "shear", "bending"):
+        mean, stderr = example.replica_mean(records[:, :, names.index(name)])
+        theirs = mean_stderr(reference[f"energy_{name}"] / sim.fluid.kT)
+        z = (mean - theirs.mean) / np.hypot(stderr, theirs.stderr)
+        assert abs(z) < 3, (name, mean, stderr, theirs)
 
 
 @pytest.mark.slow
