@@ -6,8 +6,11 @@ import pytest
 from sibm.mesh import (
     ICOSPHERE_VERTEX_COUNTS,
     Mesh,
+    closed_rings,
+    dsatur,
     enclosed_volume,
     face_areas,
+    fewer_colours,
     icosphere,
     inverted_triangles,
     mesh_from_faces,
@@ -89,3 +92,33 @@ def test_vertex_colouring_leaves_no_edge_within_a_colour(level, colours):
     colour = vertex_colouring(mesh)
     assert np.all(colour[mesh.edges[:, 0]] != colour[mesh.edges[:, 1]])
     assert set(colour) == set(range(colours))
+
+
+def _ring_conflicts(mesh):
+    """The pairs of vertices in one closed ring (a vertex and its neighbours): the graph of the
+    point-by-point Metropolis test's classes."""
+    rings = closed_rings(mesh)
+    return np.array([(a, b) for ring in rings for a in ring[ring >= 0] for b in ring[ring >= 0] if a < b])
+
+
+@pytest.mark.parametrize("level, dsatur_colours, fewer", [(1, 10, 8), (2, 11, 9), (4, 12, 9)])
+def test_tabu_search_takes_a_proper_colouring_to_fewer_colours(level, dsatur_colours, fewer):
+    """sibm.mesh.fewer_colours from DSatur on the ring graph of the icospheres: still proper, with
+    the colours measured (10 → 8, 11 → 9, 12 → 9), never below the largest ring (a clique), and the
+    same for the same seed."""
+    mesh = icosphere(level)[1]
+    pairs = _ring_conflicts(mesh)
+    start = dsatur(mesh.n_vertices, pairs)
+    colour = fewer_colours(mesh.n_vertices, pairs, start)
+    assert start.max() + 1 == dsatur_colours and colour.max() + 1 == fewer
+    assert set(colour) == set(range(fewer)) and np.all(colour[pairs[:, 0]] != colour[pairs[:, 1]])
+    assert fewer >= (closed_rings(mesh) >= 0).sum(axis=1).max()
+    np.testing.assert_array_equal(colour, fewer_colours(mesh.n_vertices, pairs, start))
+
+
+def test_tabu_search_keeps_an_optimal_colouring_and_an_edgeless_graph():
+    """A triangle needs its three colours (the search for two fails and the start comes back); a
+    graph without edges keeps its single colour."""
+    triangle = np.array([[0, 1], [1, 2], [0, 2]])
+    np.testing.assert_array_equal(fewer_colours(3, triangle, np.array([0, 1, 2]), max_iterations=50), [0, 1, 2])
+    np.testing.assert_array_equal(fewer_colours(4, np.zeros((0, 2), int), np.zeros(4, int)), np.zeros(4))

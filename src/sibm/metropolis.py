@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm.energy import ImmersedSystem
-from sibm.mesh import dsatur, vertex_colouring
+from sibm.mesh import dsatur, fewer_colours, vertex_colouring
 from sibm.terms import LOCAL_FORMS
 
 
@@ -124,7 +124,8 @@ def point_classes(system: ImmersedSystem):
     masks (classes, points): classes of membrane vertices no two of which lie in one element of a
     local term (:data:`sibm.terms.LOCAL_FORMS`: a face, or a vertex with its neighbours for the
     bending energy) or on one edge (so that no mover's normal depends on another mover), by
-    :func:`sibm.mesh.dsatur`, and a last class of all the solutes. owners: per local term of
+    :func:`sibm.mesh.dsatur` and then :func:`sibm.mesh.fewer_colours`, and a last class of all the
+    solutes. owners: per local term of
     ``system``, (classes, elements) the index of the one mover of each class in each element, or
     the number of points where the element holds none."""
     n_v, n_p = system.n_membrane, system.n_solutes
@@ -135,7 +136,8 @@ def point_classes(system: ImmersedSystem):
         for a, b in combinations(range(incidence.shape[1]), 2):
             both = (incidence[:, a] >= 0) & (incidence[:, b] >= 0)
             pairs.append(np.stack([incidence[both, a], incidence[both, b]], axis=1))
-    colour = dsatur(n_v, np.concatenate(pairs))
+    pairs = np.concatenate(pairs)
+    colour = fewer_colours(n_v, pairs, dsatur(n_v, pairs))
     n_classes = colour.max() + 1
     masks = np.zeros((n_classes + (n_p > 0), n))
     masks[colour, np.arange(n_v)] = 1.0
