@@ -304,10 +304,11 @@ def test_the_point_test_with_normal_slip_keeps_replicas_started_at_monte_carlo_s
     SMALL from move 1000 on, 2000 ns each: tension, shear and bending, averaged over the chains and
     the run, within 3 SE of the Monte Carlo means, the SE from the spread of the chains' means (one
     chain's autocorrelation-corrected SE is unreliable here: σA keeps an autocorrelation of 0.3 at
-    400 ns). Measured against another Monte Carlo run (6000 moves): σA 39.13 ± 0.44 against 39.79 ±
-    0.25 k_BT (z = −1.3), shear −0.9, bending −1.0, 1376 s beside two runs (docs/multirate.md); a
-    kernel whose own equilibrium had the 42.5 k_BT that single chains suggested would read ≈ 42.1
-    here (from that autocorrelation)."""
+    400 ns). Measured against another Monte Carlo run (6000 moves), by a script of the same moves:
+    σA 39.92 ± 0.47 against 39.79 ± 0.25 k_BT (z = +0.3), shear +0.9, bending −0.5, 946 s beside
+    two runs (with DSatur's classes σA z = −1.3; docs/multirate.md); a kernel whose own equilibrium
+    had the 42.5 k_BT that single chains suggested would read ≈ 42.1 here (from that
+    autocorrelation)."""
     from sibm.builder import build
 
     reference, _, folder = small_monte_carlo
