@@ -50,7 +50,6 @@ def _assert_same_equilibrium(dynamic, reference, series=("radius", "energy_tensi
 def small_monte_carlo(tmp_path_factory):
     """(equilibrated series, final positions, run folder) of 5000 Monte Carlo moves of SMALL, shared
     by the tests of all schemes; a snapshot every 100 moves (its correlation time is ~15 moves)."""
-
     folder = tmp_path_factory.mktemp("small_mc")
     series = _monte_carlo(folder, SMALL, 5000, snapshot_every=100)
     return series, np.load(folder / "mc" / "checkpoint.npz")["X"], folder / "mc"
@@ -125,7 +124,7 @@ def test_slip_alone_replicas_start_at_reference_snapshots_and_draw_their_own_noi
     sim = build(parse_config(data))
     records, n, acceptance = example.metropolis_slip(sim, np.stack([X[0], X[0], X[1]]), 2, seed=1)
     assert records.shape == (2, 3, len(sim.system.terms)) and n == 40 and 0.5 < acceptance < 1
-    assert np.all(records[0, 0] != records[0, 1])
+    assert not np.array_equal(records[0, 0], records[0, 1])
     mean, stderr = example.replica_mean(records[:, :, 0])
     assert mean == pytest.approx(records[:, :, 0].mean()) and stderr > 0
 

@@ -125,9 +125,8 @@ def point_classes(system: ImmersedSystem):
     local term (:data:`sibm.terms.LOCAL_FORMS`: a face, or a vertex with its neighbours for the
     bending energy) or on one edge (so that no mover's normal depends on another mover), by
     :func:`sibm.mesh.dsatur` and then :func:`sibm.mesh.fewer_colours`, and a last class of all the
-    solutes. owners: per local term of
-    ``system``, (classes, elements) the index of the one mover of each class in each element, or
-    the number of points where the element holds none."""
+    solutes. owners: per local term of ``system``, (classes, elements) the index of the one mover
+    of each class in each element, or the number of points where the element holds none."""
     n_v, n_p = system.n_membrane, system.n_solutes
     n = n_v + n_p
     incidences = [np.asarray(LOCAL_FORMS[term.name].incidence(term.params)) for term in split_local(system)[0].terms]
