@@ -89,6 +89,45 @@ def test_compare_z_is_the_difference_in_combined_standard_errors():
     assert abs(np.mean(shifted) - 10.0) < 4 / np.sqrt(40)
 
 
+def test_pooled_chains_give_the_mean_of_all_records_and_a_standard_error_that_covers_it():
+    """One chain pools to mean_stderr itself. Three independent AR(1) chains of one law (φ = 0.8,
+    lengths 1000, 2000 and 3000): the pooled mean is the mean of all 6000 records, and over 200
+    such sets the z-scores of the pooled mean have unit spread (the sample sd of 200 unit normals
+    is 1 ± 0.05). The KS test takes D of all records and the sum of the chains' n/τ_int as the
+    effective size."""
+    from sibm.statistics import pooled_mean_stderr, two_sample_ks
+
+    one = _ar1(0.8, 1000, 600)
+    assert pooled_mean_stderr([one]) == mean_stderr(one) == pooled_mean_stderr(one)
+    z = []
+    for k in range(200):
+        parts = [_ar1(0.8, n, 1000 + 3 * k + i) for i, n in enumerate((1000, 2000, 3000))]
+        pooled = pooled_mean_stderr(parts)
+        assert pooled.n == 6000 and pooled.mean == pytest.approx(np.concatenate(parts).mean(), abs=1e-12)
+        z.append(pooled.mean / pooled.stderr)
+    assert abs(np.std(z) - 1.0) < 4 * 0.05
+    other = _ar1(0.8, 6000, 5000)
+    test = two_sample_ks(parts, other)
+    assert test.effective_sizes == (sum(c.size / integrated_autocorrelation_time(c) for c in parts),
+                                    other.size / integrated_autocorrelation_time(other))
+    assert test.statistic == two_sample_ks(np.concatenate(parts), other).statistic
+
+
+def test_chains_spread_sees_one_chain_away_from_the_others():
+    """Independent white-noise chains of one law: the largest |z| of one of three chains against
+    the other two exceeds 3 in about 3 × 0.27 % of sets (at most 4 of 200 expected near 1.6); one
+    chain shifted by 10 of its SEs stands out."""
+    from sibm.statistics import chains_spread
+
+    rng = np.random.default_rng(11)
+    spreads = [chains_spread([rng.normal(size=500) for _ in range(3)]) for _ in range(200)]
+    assert sum(s > 3 for s in spreads) <= 6
+    assert chains_spread([rng.normal(size=500)]) == 0.0
+    parts = [rng.normal(size=500) for _ in range(3)]
+    parts[1] = parts[1] + 10 / np.sqrt(500)
+    assert chains_spread(parts) > 6
+
+
 def test_effective_samples_is_the_smaller_n_over_tau_and_flags_a_series_of_few_tau():
     """AR(1) with φ = 0.9 has τ_int = 19: 4000 samples are 210 effective ones, 400 are 21. A series
     of 4 correlation times (φ = 0.999, τ_int = 1999, n = 8000) stays below MIN_EFFECTIVE_SAMPLES.

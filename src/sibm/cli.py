@@ -648,31 +648,39 @@ def _equilibrated_run(folder: Path, after: Optional[float]):
 def _compare(args):
     import numpy as np
 
-    from sibm.statistics import compare
+    from sibm.statistics import chains_spread, compare
 
     if not args.max_z > 0 or not 0 <= args.min_p < 1 or not args.min_samples > 0:
         raise ConfigError(f"--max-z {args.max_z} --min-p {args.min_p} --min-samples {args.min_samples}: "
                           "need max-z > 0, 0 ≤ min-p < 1 and min-samples > 0")
-    (run, run_after), (ref, ref_after) = (_equilibrated_run(Path(args.run), args.after),
-                                          _equilibrated_run(Path(args.reference), args.reference_after))
-    common = [name for name in run if name in ref]
+    run_folders, ref_folders = [args.run] + (args.pool_run or []), [args.reference] + (args.pool_reference or [])
+    runs = [_equilibrated_run(Path(folder), args.after) for folder in run_folders]
+    refs = [_equilibrated_run(Path(folder), args.reference_after) for folder in ref_folders]
+    run_after, ref_after = runs[0][1], refs[0][1]
+    common = [name for name in runs[0][0] if all(name in series for series, _ in runs + refs)]
     names = args.series or common
     unknown = [name for name in names if name not in common]
     if unknown:
-        raise ConfigError(f"--series {', '.join(unknown)}: not recorded by both runs (both have: {', '.join(common)})")
+        raise ConfigError(f"--series {', '.join(unknown)}: not recorded by every run compared "
+                          f"(all have: {', '.join(common)})")
     rows, skipped = {}, {}
     for name in names:
-        a, b = run[name], ref[name]
-        if min(a.size, b.size) < 2 or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-            skipped[name] = f"{a.size} and {b.size} records after equilibration" if min(a.size, b.size) < 2 else "non-finite values"
+        a, b = [series[name] for series, _ in runs], [series[name] for series, _ in refs]
+        sizes = [x.size for x in a + b]
+        if min(sizes) < 2 or not all(np.all(np.isfinite(x)) for x in a + b):
+            skipped[name] = (f"{' and '.join(map(str, sizes))} records after equilibration" if min(sizes) < 2
+                             else "non-finite values")
             continue
         c = compare(a, b)
-        within = bool(abs(c.z) <= args.max_z and c.ks.p_value >= args.min_p)
+        spread = max(chains_spread(a), chains_spread(b))
+        within = bool(abs(c.z) <= args.max_z and c.ks.p_value >= args.min_p and spread <= args.max_z)
         verdict = "too short" if c.effective_samples < args.min_samples else "agrees" if within else "differs"
         rows[name] = {"run": {"mean": c.a.mean, "stderr": c.a.stderr, "n": c.a.n, "tau_int": c.a.tau_int},
                       "reference": {"mean": c.b.mean, "stderr": c.b.stderr, "n": c.b.n, "tau_int": c.b.tau_int},
                       "z": c.z if np.isfinite(c.z) else None, "ks_statistic": c.ks.statistic, "ks_p_value": c.ks.p_value,
-                      "effective_samples": c.effective_samples, "verdict": verdict, "agree": verdict == "agrees"}
+                      "effective_samples": c.effective_samples, "chains_z": spread if np.isfinite(spread) else None,
+                      "chains_agree": bool(spread <= args.max_z), "verdict": verdict,
+                      "agree": verdict == "agrees"}
     if args.series and skipped:
         raise ConfigError("; ".join(f"--series {name}: cannot be compared ({why})" for name, why in skipped.items()))
     if not rows:
@@ -683,12 +691,13 @@ def _compare(args):
     short = [name for name, row in rows.items() if row["verdict"] == "too short"]
     c_z = lambda row: np.inf if row["z"] is None else row["z"]  # noqa: E731  (both SEs zero, the means differ)
     if args.json:
-        print(json.dumps({"run": args.run, "reference": args.reference, "after": run_after, "reference_after": ref_after,
+        print(json.dumps({"run": args.run, "reference": args.reference, "pool_run": args.pool_run or [],
+                          "pool_reference": args.pool_reference or [], "after": run_after, "reference_after": ref_after,
                           "max_z": args.max_z, "min_p": args.min_p, "min_samples": args.min_samples, "series": rows,
                           "not_compared": skipped, "differs": differs, "too_short": short, "agree": agree,
                           "verdict": "agree" if agree else "disagree" if differs else "inconclusive"}))
     else:
-        print(f"{args.run} (time ≥ {run_after:g}) against {args.reference} (time ≥ {ref_after:g}); means ± SE "
+        print(f"{' + '.join(run_folders)} (time ≥ {run_after:g}) against {' + '.join(ref_folders)} (time ≥ {ref_after:g}); means ± SE "
               f"(autocorrelation-corrected), z = difference / combined SE, Kolmogorov–Smirnov D and p on effective sizes, "
               f"n/τ the smaller effective size")
         print(f"{'series':<22} {'run':>26} {'reference':>26} {'z':>7} {'D':>6} {'p':>8} {'n/τ':>7}")
@@ -700,6 +709,10 @@ def _compare(args):
                   f"{mark[row['verdict']]}")
         for name, why in skipped.items():
             print(f"{name:<22} not compared: {why}")
+        apart = [name for name, row in rows.items() if not row["chains_agree"]]
+        if apart:
+            print(f"DIFFERS among the pooled chains: {', '.join(apart)} (a chain's mean lies more than {args.max_z:g} "
+                  "combined SEs from the others'; they do not sample one law, or one has not relaxed)")
         if short:
             print(f"TOO SHORT: {', '.join(short)} hold fewer than {args.min_samples:g} effective samples (n/τ_int) in one "
                   "of the runs, so their SEs run low and z means little; run longer, or take the SE from the relaxation "
@@ -815,6 +828,11 @@ def parser():
                        "reference, docs/mc.md)")
     q.add_argument("run", help="run folder")
     q.add_argument("reference", help="run folder to compare with (for instance the same config with time.scheme = mc)")
+    q.add_argument("--pool-run", action="append", metavar="FOLDER",
+                   help="another run folder, an independent chain of the run's law, pooled with it (repeat; "
+                        "its records after --after or its own equilibration)")
+    q.add_argument("--pool-reference", action="append", metavar="FOLDER",
+                   help="the same for the reference (for instance a second Monte Carlo run with another seed)")
     q.add_argument("--series", action="append", metavar="NAME", help="a recorded series (repeat; default: all both record)")
     q.add_argument("--after", type=float, help="drop the run's records before this time (default its output.equilibration)")
     q.add_argument("--reference-after", type=float, help="the same for the reference")

@@ -55,6 +55,31 @@ def mean_stderr(x) -> SeriesEstimate:
     return SeriesEstimate(float(x.mean()), float(np.sqrt(x.var() * tau / x.size)), tau, x.size)
 
 
+def chains(x) -> list:
+    """A series, or a list or tuple of independent chains (1-D series) of one law, as a list of
+    1-D float arrays."""
+    if isinstance(x, (list, tuple)) and x and np.ndim(x[0]) == 1:
+        return [np.asarray(c, dtype=float) for c in x]
+    return [np.asarray(x, dtype=float)]
+
+
+def pooled_mean_stderr(x) -> SeriesEstimate:
+    """Mean and SE of independent chains of one law taken as one sample (:func:`chains`): the mean
+    of all their records, and SE = √(Σ nᵢ² SEᵢ²) / Σ nᵢ with each chain's SE from its own
+    autocorrelation (:func:`mean_stderr`; the chains' errors are independent). τ_int is the
+    pooled n SE² / Var. One chain gives :func:`mean_stderr` itself."""
+    parts = chains(x)
+    estimates = [mean_stderr(c) for c in parts]
+    if len(estimates) == 1:
+        return estimates[0]
+    n = sum(e.n for e in estimates)
+    stderr = float(np.sqrt(sum((e.n * e.stderr) ** 2 for e in estimates)) / n)
+    everything = np.concatenate(parts)
+    variance = everything.var()
+    tau = float(n * stderr**2 / variance) if variance > 0 else 1.0
+    return SeriesEstimate(float(everything.mean()), stderr, tau, n)
+
+
 
 def relaxation_stderr(x, tau: float, interval: float, variance: Optional[float] = None) -> float:
     """Standard error of the mean of the n samples ``x`` (``interval`` apart) if their
@@ -77,6 +102,20 @@ def relaxation_stderr(x, tau: float, interval: float, variance: Optional[float] 
     return float(np.sqrt((x.var() if variance is None else variance) * factor / n))
 
 
+def chains_spread(x) -> float:
+    """Do independent chains (:func:`chains`) sample one law? The largest |z| of one chain's
+    mean against the other chains pooled (:func:`pooled_mean_stderr`), 0 for one chain."""
+    parts = chains(x)
+    if len(parts) < 2:
+        return 0.0
+    worst = 0.0
+    for i, chain in enumerate(parts):
+        one, rest = mean_stderr(chain), pooled_mean_stderr(parts[:i] + parts[i + 1:])
+        spread = np.hypot(one.stderr, rest.stderr)
+        worst = max(worst, abs(one.mean - rest.mean) / spread if spread > 0 else (0.0 if one.mean == rest.mean else np.inf))
+    return float(worst)
+
+
 class TwoSampleTest(NamedTuple):
     statistic: float  # Kolmogorov–Smirnov D = sup |F_a − F_b|
     p_value: float  # from the effective sample sizes n/τ_int
@@ -86,11 +125,13 @@ class TwoSampleTest(NamedTuple):
 def two_sample_ks(a, b) -> TwoSampleTest:
     """Kolmogorov–Smirnov test that two correlated series sample one law: D is the usual
     statistic, and Kolmogorov's asymptotic law of √n_e D is applied with n_e = n_a n_b/(n_a + n_b)
-    of the effective sizes n/τ_int (a correlated series carries about that many independent draws)."""
+    of the effective sizes n/τ_int (a correlated series carries about that many independent draws).
+    Either side may be independent chains (:func:`chains`): D of all their records, and the sum
+    of the chains' effective sizes."""
     from scipy.stats import kstwobign
 
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    sizes = tuple(x.size / integrated_autocorrelation_time(x) for x in (a, b))
+    sizes = tuple(sum(c.size / integrated_autocorrelation_time(c) for c in chains(x)) for x in (a, b))
+    a, b = (np.concatenate(chains(x)) for x in (a, b))
     sa, sb = np.sort(a), np.sort(b)
     grid = np.concatenate([sa, sb])
     D = float(np.max(np.abs(np.searchsorted(sa, grid, side="right") / sa.size
@@ -124,8 +165,9 @@ class Comparison(NamedTuple):
 
 def compare(a, b) -> Comparison:
     """Do two correlated series sample one law? Their means with autocorrelation-corrected SEs, the
-    difference in combined SEs, and the effective-size Kolmogorov–Smirnov test (docs/mc.md)."""
-    ea, eb = mean_stderr(a), mean_stderr(b)
+    difference in combined SEs, and the effective-size Kolmogorov–Smirnov test (docs/mc.md).
+    Either side may be a list of independent chains of its law (:func:`pooled_mean_stderr`)."""
+    ea, eb = pooled_mean_stderr(a), pooled_mean_stderr(b)
     spread = np.hypot(ea.stderr, eb.stderr)
     z = (ea.mean - eb.mean) / spread if spread > 0 else (0.0 if ea.mean == eb.mean else np.copysign(np.inf, ea.mean - eb.mean))
     return Comparison(ea, eb, float(z), two_sample_ks(a, b))
