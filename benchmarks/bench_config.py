@@ -13,6 +13,7 @@ import jax
 import sibm  # noqa: F401  (float64)
 from sibm.bench import system_times, timed
 from sibm.builder import build
+from sibm.cache import jit
 from sibm.config import load_config
 
 
@@ -31,7 +32,7 @@ def main():
     for part, ms in system_times(sim, args.repeat, args.steps).items():
         print(f"  {part:36s} {ms:8.3f}")
     for term in system.terms:
-        gradient = jax.jit(jax.grad(lambda x, term=term: term(system.split(x), 0.0)))
+        gradient = jit(jax.grad(lambda x, term=term: term(system.split(x), 0.0)))
         print(f"  ∇ energy_{term.name:26s} {timed(gradient, X, repeat=args.repeat):8.3f}")
 
 

@@ -19,6 +19,7 @@ import numpy as np
 
 import sibm  # noqa: F401  (float64)
 from sibm.bench import floor_times, free_points, system_times, timed, vesicle
+from sibm.cache import jit
 
 SYSTEMS = {"fluid + 742 points": lambda N: free_points(N, 742),
            "vesicle 642 + 100 solutes": lambda N: vesicle(N, 3, 100),
@@ -65,7 +66,7 @@ def forces_scaling(args):
         for n in sizes:
             sim = make(n)
             X = sim.initial_state().X
-            times.append(timed(jax.jit(lambda x, s=sim: s.stepper.system.forces(x, 0.0)), X, repeat=args.repeat))
+            times.append(timed(jit(lambda x, s=sim: s.stepper.system.forces(x, 0.0)), X, repeat=args.repeat))
         slope = np.polyfit(np.log(sizes), np.log(times), 1)[0]
         print(f"{label}: " + ", ".join(f"{n}: {t:.3f}" for n, t in zip(sizes, times)) + f"; exponent {slope:.2f}")
 

@@ -22,6 +22,7 @@ import jax
 import numpy as np
 
 from sibm.builder import build
+from sibm.cache import jit
 from sibm.config import parse_config
 from sibm.stability import estimate_stability
 from sibm.units import BOLTZMANN, TEMPERATURE
@@ -40,7 +41,7 @@ def vesicle(scheme: str, dt: float, subdivisions: int, N: int, slip: str, multir
 def time_steps(sim, n_steps: int):
     """(seconds per step, Krylov iterations of each timed step or None, the mean slip acceptance
     or None) from the initial state."""
-    step = jax.jit(lambda state, n: sim.stepper.step(state, jax.random.fold_in(sim.key, n),
+    step = jit(lambda state, n: sim.stepper.step(state, jax.random.fold_in(sim.key, n),
                                                      jax.random.fold_in(sim.key, n + 1)))
     state = step(sim.initial_state(), 0)
     jax.block_until_ready(state.X)

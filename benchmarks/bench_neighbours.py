@@ -19,6 +19,7 @@ import numpy as np
 
 from bench_implicit import vesicle
 from sibm.builder import build
+from sibm.cache import jit
 
 
 def main():
@@ -40,8 +41,8 @@ def main():
         def step(s, key, n):
             return stepper.step(s, jax.random.fold_in(key, n), jax.random.fold_in(key, n + 1))
         if args.replicas == 1:
-            return jax.jit(lambda s, k, n: step(s, k[0], n))
-        return jax.jit(jax.vmap(step, in_axes=(0, 0, None)))
+            return jit(lambda s, k, n: step(s, k[0], n))
+        return jit(jax.vmap(step, in_axes=(0, 0, None)))
 
     states = state if args.replicas == 1 else jax.tree_util.tree_map(lambda a: jnp.stack([a] * args.replicas), state)
     programs = {name: program(stepper) for name, stepper in variants.items()}

@@ -15,6 +15,7 @@ import numpy as np
 
 import sibm  # noqa: F401  (float64)
 from sibm.bench import timed
+from sibm.cache import jit
 from sibm.grid import complex_normal
 
 
@@ -40,9 +41,9 @@ def main():
     print(f"NumPy SFC64, {2 * np.prod(shape):.3g} normals, before any JAX work: {numpy_normals():.2f}")
     for impl in ("threefry2x32", "rbg", "unsafe_rbg"):
         key = jax.random.key(0, impl=impl)
-        bits = timed(jax.jit(lambda k: jax.random.bits(k, shape, dtype=jnp.uint64)), key, repeat=args.repeat)
-        f64 = timed(jax.jit(lambda k: complex_normal(k, shape)), key, repeat=args.repeat)
-        f32 = timed(jax.jit(lambda k: complex_normal_float32(k, shape)), key, repeat=args.repeat)
+        bits = timed(jit(lambda k: jax.random.bits(k, shape, dtype=jnp.uint64)), key, repeat=args.repeat)
+        f64 = timed(jit(lambda k: complex_normal(k, shape)), key, repeat=args.repeat)
+        f32 = timed(jit(lambda k: complex_normal_float32(k, shape)), key, repeat=args.repeat)
         print(f"{impl:13s} bits {bits:6.2f}   complex_normal float64 {f64:6.2f}   float32 transform {f32:6.2f}")
     print(f"NumPy SFC64, the same normals, right after the JAX work: {numpy_normals():.2f} (XLA's worker threads "
           "may still be spinning)")

@@ -18,6 +18,7 @@ import numpy as np
 
 import sibm  # noqa: F401  (float64)
 from sibm.bench import timed
+from sibm.cache import jit
 from sibm.mesh import icosphere, total_area
 from sibm.solutes import make_cell_grid, wall_energy_all_pairs, wall_energy_cells
 
@@ -49,8 +50,8 @@ def main():
     for subdivisions, radius in ((2, 40.0), (3, 100.0), (4, 100.0), (5, 200.0)):
         for n_solutes in (100, 300, 1000):
             X, P, cells, L = case(subdivisions, n_solutes, radius)
-            g_all = jax.jit(jax.grad(lambda x, p: wall_energy_all_pairs(x, p, 1.0, C, L), argnums=(0, 1)))
-            g_cells = jax.jit(jax.grad(lambda x, p: wall_energy_cells(x, p, 1.0, C, cells), argnums=(0, 1)))
+            g_all = jit(jax.grad(lambda x, p: wall_energy_all_pairs(x, p, 1.0, C, L), argnums=(0, 1)))
+            g_cells = jit(jax.grad(lambda x, p: wall_energy_cells(x, p, 1.0, C, cells), argnums=(0, 1)))
             t_all = timed(g_all, X, P, repeat=args.repeat)
             t_cells = timed(g_cells, X, P, repeat=args.repeat)
             slots = 27 * cells.capacity
@@ -60,8 +61,8 @@ def main():
                   f"{t_cells / t_all:9.2f} {per_slot_over_pair:14.2f}")
             if args.split:
                 energy = lambda x, p: wall_energy_cells(x, p, 1.0, C, cells)  # noqa: E731
-                parts = {"energy": jax.jit(energy), "−∇ vertices": jax.jit(jax.grad(energy, argnums=0)),
-                         "−∇ solutes": jax.jit(jax.grad(energy, argnums=1))}
+                parts = {"energy": jit(energy), "−∇ vertices": jit(jax.grad(energy, argnums=0)),
+                         "−∇ solutes": jit(jax.grad(energy, argnums=1))}
                 print("    cells: " + ", ".join(f"{k} {timed(f, X, P, repeat=args.repeat):.3f}" for k, f in parts.items()))
     print(f"slot/pair cost: median {np.median(ratios):.2f}, range {min(ratios):.2f}–{max(ratios):.2f}")
 

@@ -48,6 +48,7 @@ import numpy as np
 
 from sibm import io
 from sibm.builder import build, start_positions
+from sibm.cache import jit
 from sibm.config import ConfigError, load_config
 from sibm.statistics import mean_stderr
 
@@ -56,10 +57,10 @@ def _compiled(one_step, X):
     """``one_step(..., key)`` jitted; for replicas (X of shape (K, points, 3)) over their leading
     axis, replica r drawing from fold_in(key, r)."""
     if X.ndim == 2:
-        return jax.jit(one_step)
+        return jit(one_step)
     batched = jax.vmap(one_step)
     replicas = jnp.arange(X.shape[0])
-    return jax.jit(lambda *args: batched(*args[:-1], jax.vmap(lambda r: jax.random.fold_in(args[-1], r))(replicas)))
+    return jit(lambda *args: batched(*args[:-1], jax.vmap(lambda r: jax.random.fold_in(args[-1], r))(replicas)))
 
 
 def slip_alone(sim, X, n_steps: int, seed: int, substeps=None, report=None):

@@ -55,3 +55,46 @@ def test_a_second_run_of_a_config_loads_its_programs_from_the_cache(tmp_path):
     first = run("first")
     assert len(first) >= 3  # the step's block, the observers, the checkpoint's programs
     assert run("second") == first
+
+
+def test_the_compiler_options_are_probed_and_can_be_turned_off(monkeypatch):
+    """On the CPU the options are the ones XLA accepts; an option this XLA does not know leaves
+    none (the probe's error is caught, not raised at a run's first block); SIBM_COMPILER_OPTIONS=off
+    leaves none."""
+    from sibm import cache
+
+    assert jax.default_backend() == "cpu"
+    try:
+        cache.compiler_options.cache_clear()
+        assert cache.compiler_options() == cache.CPU_COMPILER_OPTIONS
+        cache.compiler_options.cache_clear()
+        monkeypatch.setattr(cache, "CPU_COMPILER_OPTIONS", {"xla_no_such_option_in_any_xla": ""})
+        assert cache.compiler_options() == {}
+        monkeypatch.undo()
+        cache.compiler_options.cache_clear()
+        monkeypatch.setenv(cache.OPTIONS_ENV, "off")
+        assert cache.compiler_options() == {}
+    finally:
+        monkeypatch.undo()
+        cache.compiler_options.cache_clear()
+
+
+def test_a_step_compiled_with_the_options_agrees_with_xla_defaults_to_round_off():
+    """The options may change only the order of floating-point sums: 20 explicit steps of the tiny
+    vesicle agree with the same steps compiled with XLA's defaults to 1e-12 of the positions' size,
+    and jit keeps jax.jit's static arguments and its compiled-program count."""
+    import jax.numpy as jnp
+
+    from sibm import cache
+    from sibm.builder import build
+    from sibm.config import load_config
+    from sibm.integrator import advance
+
+    sim = build(load_config(TINY))
+    state = sim.initial_state()
+    run = lambda s, n: advance(sim.stepper, s, sim.key, n)  # noqa: E731
+    with_options = cache.jit(run, static_argnames="n")
+    defaults = jax.jit(run, static_argnames="n")
+    a, b = with_options(state, 20).X, defaults(state, 20).X
+    assert with_options._cache_size() == 1 and with_options.__wrapped__ is run
+    assert float(jnp.max(jnp.abs(a - b))) <= 1e-12 * float(jnp.max(jnp.abs(b)))

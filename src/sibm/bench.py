@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm.builder import build
+from sibm.cache import jit
 from sibm.config import load_config, parse_config
 from sibm.coupling import interpolate, make_stencil, spread
 from sibm.energy import ImmersedSystem
@@ -48,18 +49,18 @@ def bench_size(N, n_points, repeat, steps_per_call=10, parts=True):
     coefficients = stepper.coefficients
     noise = draw_noise(coefficients, key, grid)
     state = stepper.init(X)
-    run = jax.jit(lambda s: advance(stepper, s, key, steps_per_call))
+    run = jit(lambda s: advance(stepper, s, key, steps_per_call))
     out = {"step (total)": timed(run, state, repeat=repeat) / steps_per_call}
     if parts:
         out.update({
-            "forward FFT, 3 fields": timed(jax.jit(lambda f: to_spectral(f, grid)), field, repeat=repeat),
-            "inverse FFT, 3 fields": timed(jax.jit(lambda f: to_physical(f, grid)), field_hat, repeat=repeat),
-            "noise (Ξ̂ and the c₂ draw)": timed(jax.jit(lambda k: draw_noise(coefficients, k, grid)), key, repeat=repeat),
-            "fluid update (3.52)-(3.60)": timed(jax.jit(lambda u, f, w: fluid_step(coefficients, u, f, w)),
+            "forward FFT, 3 fields": timed(jit(lambda f: to_spectral(f, grid)), field, repeat=repeat),
+            "inverse FFT, 3 fields": timed(jit(lambda f: to_physical(f, grid)), field_hat, repeat=repeat),
+            "noise (Ξ̂ and the c₂ draw)": timed(jit(lambda k: draw_noise(coefficients, k, grid)), key, repeat=repeat),
+            "fluid update (3.52)-(3.60)": timed(jit(lambda u, f, w: fluid_step(coefficients, u, f, w)),
                                                 field_hat, field_hat, noise, repeat=repeat),
-            "stencil": timed(jax.jit(lambda x: make_stencil(x, grid, c)), X, repeat=repeat),
-            "spread + drift": timed(jax.jit(lambda x, f: spread(make_stencil(x, grid, c), f, grid, kT)), X, F, repeat=repeat),
-            "interpolate": timed(jax.jit(lambda x, u: interpolate(make_stencil(x, grid, c), u, grid)), X, field, repeat=repeat),
+            "stencil": timed(jit(lambda x: make_stencil(x, grid, c)), X, repeat=repeat),
+            "spread + drift": timed(jit(lambda x, f: spread(make_stencil(x, grid, c), f, grid, kT)), X, F, repeat=repeat),
+            "interpolate": timed(jit(lambda x, u: interpolate(make_stencil(x, grid, c), u, grid)), X, field, repeat=repeat),
         })
     return out
 
@@ -125,25 +126,25 @@ def system_times(sim, repeat: int, steps: int = 20) -> dict:
     stepper, fluid, grid = sim.stepper, sim.fluid, sim.fluid.grid
     state, key = sim.initial_state(), jax.random.key(0)
     X, c = state.X, fluid.kernel_width
-    run = jax.jit(lambda s: advance(stepper, s, key, steps))
-    stencil = jax.jit(lambda x: make_stencil(x, grid, c))(X)
-    F = jax.jit(lambda x: stepper.system.forces(x, 0.0))(X)
+    run = jit(lambda s: advance(stepper, s, key, steps))
+    stencil = jit(lambda x: make_stencil(x, grid, c))(X)
+    F = jit(lambda x: stepper.system.forces(x, 0.0))(X)
     field = to_physical(state.u_hat, grid)
     noise = draw_noise(stepper.coefficients, key, grid)
     return {
         "step (total)": timed(run, state, repeat=repeat) / steps,
-        "forces −∇Ẽ": timed(jax.jit(lambda x: stepper.system.forces(x, 0.0)), X, repeat=repeat),
-        "stencil": timed(jax.jit(lambda x: make_stencil(x, grid, c)), X, repeat=repeat),
-        "spread + drift": timed(jax.jit(lambda st, f: spread(st, f, grid, fluid.kT)), stencil, F, repeat=repeat),
-        "FFT pair, 3 fields": timed(jax.jit(lambda f: to_physical(to_spectral(f, grid), grid)), field, repeat=repeat),
-        "noise": timed(jax.jit(lambda k: draw_noise(stepper.coefficients, k, grid)), key, repeat=repeat),
-        "fluid update": timed(jax.jit(lambda u, w: fluid_step(stepper.coefficients, u, u, w)), state.u_hat, noise,
+        "forces −∇Ẽ": timed(jit(lambda x: stepper.system.forces(x, 0.0)), X, repeat=repeat),
+        "stencil": timed(jit(lambda x: make_stencil(x, grid, c)), X, repeat=repeat),
+        "spread + drift": timed(jit(lambda st, f: spread(st, f, grid, fluid.kT)), stencil, F, repeat=repeat),
+        "FFT pair, 3 fields": timed(jit(lambda f: to_physical(to_spectral(f, grid), grid)), field, repeat=repeat),
+        "noise": timed(jit(lambda k: draw_noise(stepper.coefficients, k, grid)), key, repeat=repeat),
+        "fluid update": timed(jit(lambda u, w: fluid_step(stepper.coefficients, u, u, w)), state.u_hat, noise,
                               repeat=repeat),
-        "interpolate": timed(jax.jit(lambda st, u: interpolate(st, u, grid)), stencil, field, repeat=repeat),
-        "fluid fused (noise, FFTs, update)": timed(jax.jit(lambda u, f, k: fluid_step(
+        "interpolate": timed(jit(lambda st, u: interpolate(st, u, grid)), stencil, field, repeat=repeat),
+        "fluid fused (noise, FFTs, update)": timed(jit(lambda u, f, k: fluid_step(
             stepper.coefficients, u, to_spectral(f, grid), draw_noise(stepper.coefficients, k, grid))[1]), state.u_hat,
             field, key, repeat=repeat),
-        "slip update": timed(jax.jit(lambda x, k, f: stepper.slip_update(x, jax.random.normal(k, x.shape), f,
+        "slip update": timed(jit(lambda x, k, f: stepper.slip_update(x, jax.random.normal(k, x.shape), f,
                                                                       stepper.dt)[0]), X, key, F, repeat=repeat),
     }
 

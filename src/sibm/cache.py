@@ -1,4 +1,5 @@
-"""JAX's persistent compilation cache for sibm's programs.
+"""How sibm's programs are compiled: JAX's persistent compilation cache, and the XLA options of
+the programs that step (:func:`jit`).
 
 A run's step, its observers and the eigenvalue solves of its build take tens of seconds to compile
 on a 2-core CPU, and every new process compiled them again. With the cache on disk, a resume, a
@@ -12,6 +13,7 @@ so a hit is the program that would be compiled.
 (``JAX_COMPILATION_CACHE_DIR``) is left as it is.
 """
 
+import functools
 import os
 import sys
 from pathlib import Path
@@ -61,3 +63,51 @@ def enable_compilation_cache(folder: Optional[Path] = None, min_compile_seconds:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_seconds))
     jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
     return folder
+
+
+OPTIONS_ENV = "SIBM_COMPILER_OPTIONS"
+CPU_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+"""XLA options of sibm's stepping programs on the CPU: no YNNPACK fusions. XLA offloads some
+reductions to YNNPACK and then cannot fuse them with their neighbours; the membrane forces are
+mostly small reductions over rows of 3 (docs/performance.md). Measured on this project's 2-core
+machine (jaxlib 0.10.2), 2562-vertex vesicle: the force 4.2 → 3.0 ms, the multirate step 1727 →
+1505 ms (isotropic slip) and 2107 → 1287 ms (normal slip, Metropolis-adjusted). Only the order of
+floating-point sums can change."""
+
+
+@functools.cache
+def compiler_options() -> dict:
+    """:data:`CPU_COMPILER_OPTIONS` where the default backend is the CPU and this XLA accepts them
+    (a probe compiles a one-line program with them), else none; none when ``SIBM_COMPILER_OPTIONS``
+    is ``off``. Called at the first compilation, so that importing sibm starts no backend."""
+    setting = os.environ.get(OPTIONS_ENV)
+    if (setting is not None and setting.strip().lower() in _OFF) or jax.default_backend() != "cpu":
+        return {}
+    try:
+        jax.jit(lambda x: x + 1.0, compiler_options=CPU_COMPILER_OPTIONS)(0.0)
+    except Exception:  # an XLA without the option (JaxRuntimeError), or a JAX without compiler_options (TypeError)
+        return {}
+    return dict(CPU_COMPILER_OPTIONS)
+
+
+class jit:
+    """``jax.jit(fun, **kwargs)`` with :func:`compiler_options`, made at the first call (or the
+    first use of an attribute of the jitted function, such as ``lower`` or ``_cache_size``). For
+    the programs that step: a run's blocks, the benchmarks' timed steps."""
+
+    def __init__(self, fun, **kwargs):
+        functools.update_wrapper(self, fun)
+        self._fun, self._kwargs, self._jitted = fun, kwargs, None
+
+    def _program(self):
+        if self._jitted is None:
+            self._jitted = jax.jit(self._fun, compiler_options=compiler_options() or None, **self._kwargs)
+        return self._jitted
+
+    def __call__(self, *args, **kwargs):
+        return self._program()(*args, **kwargs)
+
+    def __getattr__(self, name):
+        if name.startswith("__") or name in ("_fun", "_kwargs", "_jitted"):
+            raise AttributeError(name)
+        return getattr(self._program(), name)

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sibm import metropolis
+from sibm.cache import jit
 from sibm.config import MAX_SLIP_SUBSTEPS, ConfigError
 from sibm.coupling import interpolate, make_stencil, spread
 from sibm.energy import ImmersedSystem
@@ -629,7 +630,7 @@ def advance(stepper, state: State, key, n_steps: int) -> State:
     return jax.lax.fori_loop(0, n_steps, body, state)
 
 
-@partial(jax.jit, static_argnames=("n_records", "record_every", "observe", "accumulate", "record_after"))
+@partial(jit, static_argnames=("n_records", "record_every", "observe", "accumulate", "record_after"))
 def simulate(stepper, state: State, key, n_records: int, record_every: int, observe: Callable,
              accumulate: Optional[Callable] = None, record_after: bool = False):
     """Record ``observe(stepper, state)`` at steps s₀, s₀ + k, …, s₀ + (n_records − 1)k
@@ -659,7 +660,7 @@ def simulate(stepper, state: State, key, n_records: int, record_every: int, obse
     return state, records, acc
 
 
-@partial(jax.jit, static_argnames=("n_records", "record_every", "observe", "accumulate", "record_after"))
+@partial(jit, static_argnames=("n_records", "record_every", "observe", "accumulate", "record_after"))
 def simulate_batch(stepper, states: State, keys, n_records: int, record_every: int, observe: Callable,
                    accumulate: Optional[Callable] = None, record_after: bool = False):
     """:func:`simulate` of independent replicas, their states and keys stacked on a leading axis,
@@ -667,5 +668,6 @@ def simulate_batch(stepper, states: State, keys, n_records: int, record_every: i
     neighbour lists: under ``vmap`` the ``lax.cond`` of their fallback evaluates both branches, so
     they would cost more than they save (docs/solutes.md)."""
     stepper = replace(stepper, system=stepper.system.without_neighbour_lists())
-    return jax.vmap(lambda s, k: simulate(stepper, s, k, n_records, record_every, observe, accumulate, record_after))(
+    one = simulate.__wrapped__  # unjitted: the batch is the top-level program, with its compiler options
+    return jax.vmap(lambda s, k: one(stepper, s, k, n_records, record_every, observe, accumulate, record_after))(
         states, keys)
