@@ -69,10 +69,10 @@ OPTIONS_ENV = "SIBM_COMPILER_OPTIONS"
 CPU_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 """XLA options of sibm's stepping programs on the CPU: no YNNPACK fusions. XLA offloads some
 reductions to YNNPACK and then cannot fuse them with their neighbours; the membrane forces are
-mostly small reductions over rows of 3 (docs/performance.md). Measured on this project's 2-core
-machine (jaxlib 0.10.2), 2562-vertex vesicle: the force 4.2 → 3.0 ms, the multirate step 1727 →
-1505 ms (isotropic slip) and 2107 → 1287 ms (normal slip, Metropolis-adjusted). Only the order of
-floating-point sums can change."""
+mostly small reductions over rows of 3. Measured on this project's 2-core machine (jaxlib
+0.10.2, docs/performance.md): the 2562-vertex multirate step about 25 % faster with
+Metropolis-adjusted normal slip and 5–13 % with isotropic slip. Only the order of floating-point
+sums can change."""
 
 
 @functools.cache
@@ -101,7 +101,8 @@ class jit:
 
     def _program(self):
         if self._jitted is None:
-            self._jitted = jax.jit(self._fun, compiler_options=compiler_options() or None, **self._kwargs)
+            options = compiler_options()  # passed only when there are some: an older JAX has no such argument
+            self._jitted = jax.jit(self._fun, **({"compiler_options": options} if options else {}), **self._kwargs)
         return self._jitted
 
     def __call__(self, *args, **kwargs):
