@@ -61,9 +61,13 @@ def test_the_compiler_options_are_probed_and_can_be_turned_off(monkeypatch):
     """On the CPU the options are the ones XLA accepts; an option this XLA does not know leaves
     none (the probe's error is caught, not raised at a run's first block); SIBM_COMPILER_OPTIONS=off
     leaves none."""
+    import pytest
+
     from sibm import cache
 
-    assert jax.default_backend() == "cpu"
+    if jax.default_backend() != "cpu":
+        pytest.skip("the options are CPU options")
+    monkeypatch.delenv(cache.OPTIONS_ENV, raising=False)
     try:
         cache.compiler_options.cache_clear()
         assert cache.compiler_options() == cache.CPU_COMPILER_OPTIONS
@@ -81,8 +85,9 @@ def test_the_compiler_options_are_probed_and_can_be_turned_off(monkeypatch):
 
 def test_a_step_compiled_with_the_options_agrees_with_xla_defaults_to_round_off():
     """The options may change only the order of floating-point sums: 20 explicit steps of the tiny
-    vesicle agree with the same steps compiled with XLA's defaults to 1e-12 of the positions' size,
-    and jit keeps jax.jit's static arguments and its compiled-program count."""
+    vesicle agree with the same steps compiled with XLA's defaults to 1e-12 of the positions' size.
+    jit keeps jax.jit's static arguments (two step counts, two programs), and inside another trace
+    (here a vmap) it traces its function inline, where compiler options would be refused."""
     import jax.numpy as jnp
 
     from sibm import cache
@@ -98,3 +103,9 @@ def test_a_step_compiled_with_the_options_agrees_with_xla_defaults_to_round_off(
     a, b = with_options(state, 20).X, defaults(state, 20).X
     assert with_options._cache_size() == 1 and with_options.__wrapped__ is run
     assert float(jnp.max(jnp.abs(a - b))) <= 1e-12 * float(jnp.max(jnp.abs(b)))
+    with_options(state, 10)
+    assert with_options._cache_size() == 2
+    assert jax.default_backend() != "cpu" or cache.compiler_options() == cache.CPU_COMPILER_OPTIONS
+    batched = cache.jit(jax.vmap(lambda s: with_options(s, 2).X))
+    stacked = jax.tree_util.tree_map(lambda leaf: jnp.stack([leaf, leaf]), state)
+    assert batched(stacked).shape == (2,) + state.X.shape

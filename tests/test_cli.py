@@ -328,28 +328,36 @@ def test_compare_agrees_with_itself_and_sees_a_changed_temperature(tmp_path, cap
 
 def test_compare_pools_chains_and_sees_a_pooled_chain_of_another_law(tmp_path, capsys):
     """Two seeds of one config pooled as the reference: the records add up and the pooled SE is
-    smaller than either seed's. A run at twice the temperature pooled with the run makes the run's
-    chains disagree among themselves (exit 4), though its pooled mean alone would not tell."""
-    a, b, hot = tmp_path / "a", tmp_path / "b", tmp_path / "hot"
+    smaller than either seed's. A reference pooled from a run at T and one at 2T has the mean of a
+    run at 1.5T, which its z cannot tell apart; its chains disagree among themselves, and that
+    alone makes it differ (exit 4), with the KS test's bar lowered below its p. A folder named
+    twice is refused."""
+    a, b, hot, mid = tmp_path / "a", tmp_path / "b", tmp_path / "hot", tmp_path / "mid"
     assert main(["run", str(TINY), "--out", str(a), "--quiet"]) == 0
     assert main(["run", str(TINY), "--out", str(b), "--quiet", "--set", "seed=2"]) == 0
     assert main(["run", str(TINY), "--out", str(hot), "--quiet", "--set", "fluid.T=622.32", "--set", "seed=3"]) == 0
+    assert main(["run", str(TINY), "--out", str(mid), "--quiet", "--set", "fluid.T=466.74", "--set", "seed=4"]) == 0
     capsys.readouterr()
     args = ["--series", "temperature", "--json", "--min-samples", "10"]
-    assert main(["compare", str(a), str(a), *args]) == 0
+    assert main(["compare", str(hot), str(a), *args]) == 4
     alone = json.loads(capsys.readouterr().out)["series"]["temperature"]
-    assert main(["compare", str(a), str(a), "--pool-reference", str(b), *args]) == 0
+    assert main(["compare", str(hot), str(a), "--pool-reference", str(b), *args]) == 4
     pooled = json.loads(capsys.readouterr().out)
     row = pooled["series"]["temperature"]
     assert pooled["pool_reference"] == [str(b)] and row["reference"]["n"] == 2 * alone["reference"]["n"]
     assert row["reference"]["stderr"] < alone["reference"]["stderr"] and row["chains_agree"]
-    assert main(["compare", str(a), str(b), "--pool-run", str(hot), *args]) == 4
+    # --min-p 0.001: the KS test sees the mixture of two laws (p = 0.003 here); only the chains' spread should decide
+    assert main(["compare", str(mid), str(a), "--pool-reference", str(hot), *args, "--min-p", "0.001"]) == 4
     mixed = json.loads(capsys.readouterr().out)["series"]["temperature"]
-    assert not mixed["chains_agree"] and mixed["chains_z"] > 10 and mixed["verdict"] == "differs"
-    assert main(["compare", str(a), str(b), "--pool-run", str(hot), "--series", "temperature", "--min-samples", "10"]) == 4
+    assert abs(mixed["z"]) <= 3 and mixed["ks_p_value"] >= 0.001  # the pooled mean agrees ...
+    assert not mixed["chains_agree"] and mixed["chains_z"] > 10 and mixed["verdict"] == "differs"  # ... its chains do not
+    assert main(["compare", str(mid), str(a), "--pool-reference", str(hot), "--series", "temperature",
+                 "--min-samples", "10"]) == 4
     assert "DIFFERS among the pooled chains: temperature" in capsys.readouterr().out
     assert main(["compare", str(a), str(b), "--pool-reference", str(tmp_path)]) == 2
     assert "not a run folder" in capsys.readouterr().err
+    assert main(["compare", str(a), str(b), "--pool-run", str(a)]) == 2
+    assert "named twice" in capsys.readouterr().err
 
 
 def test_snapshot_picks_add_the_cut_and_halfway_after_it():

@@ -102,10 +102,14 @@ def test_pooled_chains_give_the_mean_of_all_records_and_a_standard_error_that_co
     z = []
     for k in range(200):
         parts = [_ar1(0.8, n, 1000 + 3 * k + i) for i, n in enumerate((1000, 2000, 3000))]
-        pooled = pooled_mean_stderr(parts)
+        pooled, each = pooled_mean_stderr(parts), [mean_stderr(c) for c in parts]
         assert pooled.n == 6000 and pooled.mean == pytest.approx(np.concatenate(parts).mean(), abs=1e-12)
+        assert pooled.stderr == pytest.approx(np.sqrt(sum((e.n * e.stderr) ** 2 for e in each)) / 6000, rel=1e-12)
         z.append(pooled.mean / pooled.stderr)
     assert abs(np.std(z) - 1.0) < 4 * 0.05
+    # chains whose means differ by 100 SEs: the spread between them is not counted as samples
+    apart = pooled_mean_stderr([np.random.default_rng(1).normal(0, 1, 2000), np.random.default_rng(2).normal(5, 1, 2000)])
+    assert apart.tau_int >= 1.0 - 1e-12 and apart.n / apart.tau_int <= 4000 * (1 + 1e-12)
     other = _ar1(0.8, 6000, 5000)
     test = two_sample_ks(parts, other)
     assert test.effective_sizes == (sum(c.size / integrated_autocorrelation_time(c) for c in parts),
@@ -115,8 +119,8 @@ def test_pooled_chains_give_the_mean_of_all_records_and_a_standard_error_that_co
 
 def test_chains_spread_sees_one_chain_away_from_the_others():
     """Independent white-noise chains of one law: the largest |z| of one of three chains against
-    the other two exceeds 3 in about 3 × 0.27 % of sets (at most 4 of 200 expected near 1.6); one
-    chain shifted by 10 of its SEs stands out."""
+    the other two exceeds 3 in about 3 × 0.27 % of sets (1.6 of 200 expected; more than 6 has a
+    probability below 0.5 %); one chain shifted by 10 of its SEs stands out."""
     from sibm.statistics import chains_spread
 
     rng = np.random.default_rng(11)

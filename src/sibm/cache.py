@@ -83,9 +83,9 @@ def compiler_options() -> dict:
     setting = os.environ.get(OPTIONS_ENV)
     if (setting is not None and setting.strip().lower() in _OFF) or jax.default_backend() != "cpu":
         return {}
-    try:
-        jax.jit(lambda x: x + 1.0, compiler_options=CPU_COMPILER_OPTIONS)(0.0)
-    except Exception:  # an XLA without the option (JaxRuntimeError), or a JAX without compiler_options (TypeError)
+    try:  # lowered and compiled, not called: the probe stages nothing into a trace it may be asked from
+        jax.jit(lambda x: x + 1.0, compiler_options=CPU_COMPILER_OPTIONS).lower(0.0).compile()
+    except (TypeError, ValueError, RuntimeError):  # a JAX without compiler_options; an XLA without the option
         return {}
     return dict(CPU_COMPILER_OPTIONS)
 
@@ -93,7 +93,8 @@ def compiler_options() -> dict:
 class jit:
     """``jax.jit(fun, **kwargs)`` with :func:`compiler_options`, made at the first call (or the
     first use of an attribute of the jitted function, such as ``lower`` or ``_cache_size``). For
-    the programs that step: a run's blocks, the benchmarks' timed steps."""
+    the programs that step: a run's blocks, the benchmarks' timed steps. Called inside another
+    trace (compiler options belong to a top-level program only), ``fun`` is traced inline."""
 
     def __init__(self, fun, **kwargs):
         functools.update_wrapper(self, fun)
@@ -106,6 +107,8 @@ class jit:
         return self._jitted
 
     def __call__(self, *args, **kwargs):
+        if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves((args, kwargs))):
+            return self._fun(*args, **kwargs)
         return self._program()(*args, **kwargs)
 
     def __getattr__(self, name):

@@ -216,6 +216,7 @@ def _check(args):
     import jax
 
     from sibm.builder import build
+    from sibm.cache import jit
     from sibm.integrator import advance
     from sibm.stability import estimate_stability, probe_stability
 
@@ -230,7 +231,7 @@ def _check(args):
     print("energy terms: " + (", ".join(t.name for t in sim.system.terms) or "none"))
     confined = _check_vesicle(sim)
     state = sim.initial_state()
-    run = jax.jit(lambda st, s: advance(st, s, sim.key, 5))
+    run = jit(lambda st, s: advance(st, s, sim.key, 5))  # the run's compiler options, so the cost is the run's
     jax.block_until_ready(run(sim.stepper, state))
     t0 = time.perf_counter()
     jax.block_until_ready(run(sim.stepper, state))
@@ -648,12 +649,16 @@ def _equilibrated_run(folder: Path, after: Optional[float]):
 def _compare(args):
     import numpy as np
 
-    from sibm.statistics import chains_spread, compare
+    from sibm.statistics import chains_spread, compare, fewest_effective_samples
 
     if not args.max_z > 0 or not 0 <= args.min_p < 1 or not args.min_samples > 0:
         raise ConfigError(f"--max-z {args.max_z} --min-p {args.min_p} --min-samples {args.min_samples}: "
                           "need max-z > 0, 0 ≤ min-p < 1 and min-samples > 0")
     run_folders, ref_folders = [args.run] + (args.pool_run or []), [args.reference] + (args.pool_reference or [])
+    resolved = [Path(folder).resolve() for folder in run_folders + ref_folders]
+    if len(set(resolved)) < len(resolved) and not (len(resolved) == 2 and args.run == args.reference):
+        raise ConfigError(f"{', '.join(run_folders + ref_folders)}: a folder named twice would be pooled as two "
+                          "independent chains (its SE shrunk by √2); name each run once")
     runs = [_equilibrated_run(Path(folder), args.after) for folder in run_folders]
     refs = [_equilibrated_run(Path(folder), args.reference_after) for folder in ref_folders]
     run_after, ref_after = runs[0][1], refs[0][1]
@@ -674,11 +679,12 @@ def _compare(args):
         c = compare(a, b)
         spread = max(chains_spread(a), chains_spread(b))
         within = bool(abs(c.z) <= args.max_z and c.ks.p_value >= args.min_p and spread <= args.max_z)
-        verdict = "too short" if c.effective_samples < args.min_samples else "agrees" if within else "differs"
+        effective = min(c.effective_samples, fewest_effective_samples(a), fewest_effective_samples(b))
+        verdict = "too short" if effective < args.min_samples else "agrees" if within else "differs"
         rows[name] = {"run": {"mean": c.a.mean, "stderr": c.a.stderr, "n": c.a.n, "tau_int": c.a.tau_int},
                       "reference": {"mean": c.b.mean, "stderr": c.b.stderr, "n": c.b.n, "tau_int": c.b.tau_int},
                       "z": c.z if np.isfinite(c.z) else None, "ks_statistic": c.ks.statistic, "ks_p_value": c.ks.p_value,
-                      "effective_samples": c.effective_samples, "chains_z": spread if np.isfinite(spread) else None,
+                      "effective_samples": effective if np.isfinite(effective) else None, "chains_z": spread if np.isfinite(spread) else None,
                       "chains_agree": bool(spread <= args.max_z), "verdict": verdict,
                       "agree": verdict == "agrees"}
     if args.series and skipped:
@@ -705,11 +711,11 @@ def _compare(args):
         for name, row in rows.items():
             r, f = row["run"], row["reference"]
             print(f"{name:<22} {r['mean']:>14.6g} ± {r['stderr']:<9.3g} {f['mean']:>14.6g} ± {f['stderr']:<9.3g} "
-                  f"{c_z(row):>7.2f} {row['ks_statistic']:>6.3f} {row['ks_p_value']:>8.2g} {row['effective_samples']:>7.1f}  "
+                  f"{c_z(row):>7.2f} {row['ks_statistic']:>6.3f} {row['ks_p_value']:>8.2g} {np.inf if row['effective_samples'] is None else row['effective_samples']:>7.1f}  "
                   f"{mark[row['verdict']]}")
         for name, why in skipped.items():
             print(f"{name:<22} not compared: {why}")
-        apart = [name for name, row in rows.items() if not row["chains_agree"]]
+        apart = [name for name, row in rows.items() if row["verdict"] == "differs" and not row["chains_agree"]]
         if apart:
             print(f"DIFFERS among the pooled chains: {', '.join(apart)} (a chain's mean lies more than {args.max_z:g} "
                   "combined SEs from the others'; they do not sample one law, or one has not relaxed)")
@@ -718,7 +724,7 @@ def _compare(args):
                   "of the runs, so their SEs run low and z means little; run longer, or take the SE from the relaxation "
                   "time (sibm.statistics.relaxation_stderr, docs/mc.md)")
         print(f"agree: every |z| ≤ {args.max_z:g} and p ≥ {args.min_p:g}" if agree
-              else f"DISAGREE: some |z| > {args.max_z:g} or p < {args.min_p:g} (marked DIFFERS)" if differs
+              else f"DISAGREE: some |z| > {args.max_z:g} or p < {args.min_p:g}, or pooled chains apart (marked DIFFERS)" if differs
               else "INCONCLUSIVE: nothing differs, but some series are too short to tell (marked TOO SHORT)")
     return EXIT_OK if agree else EXIT_DISAGREE if differs else EXIT_INCONCLUSIVE
 
@@ -833,13 +839,13 @@ def parser():
                         "its records after --after or its own equilibration)")
     q.add_argument("--pool-reference", action="append", metavar="FOLDER",
                    help="the same for the reference (for instance a second Monte Carlo run with another seed)")
-    q.add_argument("--series", action="append", metavar="NAME", help="a recorded series (repeat; default: all both record)")
+    q.add_argument("--series", action="append", metavar="NAME", help="a recorded series (repeat; default: all that every folder records)")
     q.add_argument("--after", type=float, help="drop the run's records before this time (default its output.equilibration)")
     q.add_argument("--reference-after", type=float, help="the same for the reference")
     q.add_argument("--max-z", type=float, default=3.0, help="largest |difference| in combined SEs that agrees (default 3)")
     q.add_argument("--min-p", type=float, default=0.01, help="smallest Kolmogorov–Smirnov p-value that agrees (default 0.01)")
     q.add_argument("--min-samples", type=float, default=MIN_EFFECTIVE_SAMPLES,
-                   help=f"fewest effective samples n/τ_int a series needs in both runs to be judged (default {MIN_EFFECTIVE_SAMPLES:g}; "
+                   help=f"fewest effective samples n/τ_int a series needs in each folder compared to be judged (default {MIN_EFFECTIVE_SAMPLES:g}; "
                         "fewer: TOO SHORT)")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.set_defaults(func=_compare)

@@ -668,6 +668,5 @@ def simulate_batch(stepper, states: State, keys, n_records: int, record_every: i
     neighbour lists: under ``vmap`` the ``lax.cond`` of their fallback evaluates both branches, so
     they would cost more than they save (docs/solutes.md)."""
     stepper = replace(stepper, system=stepper.system.without_neighbour_lists())
-    one = simulate.__wrapped__  # unjitted: the batch is the top-level program, with its compiler options
-    return jax.vmap(lambda s, k: one(stepper, s, k, n_records, record_every, observe, accumulate, record_after))(
+    return jax.vmap(lambda s, k: simulate(stepper, s, k, n_records, record_every, observe, accumulate, record_after))(
         states, keys)

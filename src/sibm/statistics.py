@@ -66,18 +66,25 @@ def chains(x) -> list:
 def pooled_mean_stderr(x) -> SeriesEstimate:
     """Mean and SE of independent chains of one law taken as one sample (:func:`chains`): the mean
     of all their records, and SE = √(Σ nᵢ² SEᵢ²) / Σ nᵢ with each chain's SE from its own
-    autocorrelation (:func:`mean_stderr`; the chains' errors are independent). τ_int is the
-    pooled n SE² / Var. One chain gives :func:`mean_stderr` itself."""
+    autocorrelation (:func:`mean_stderr`; the chains' errors are independent). τ_int is n SE² over
+    the within-chain variance Σ nᵢ Varᵢ / n, so it is the Varᵢ-weighted mean of the chains' τᵢ (at
+    least 1, as each is): the spread between chains' means does not count as samples. One chain
+    gives :func:`mean_stderr` itself."""
     parts = chains(x)
     estimates = [mean_stderr(c) for c in parts]
     if len(estimates) == 1:
         return estimates[0]
     n = sum(e.n for e in estimates)
     stderr = float(np.sqrt(sum((e.n * e.stderr) ** 2 for e in estimates)) / n)
-    everything = np.concatenate(parts)
-    variance = everything.var()
-    tau = float(n * stderr**2 / variance) if variance > 0 else 1.0
-    return SeriesEstimate(float(everything.mean()), stderr, tau, n)
+    within = sum(c.size * c.var() for c in parts) / n
+    tau = float(n * stderr**2 / within) if within > 0 else 1.0
+    return SeriesEstimate(float(np.concatenate(parts).mean()), stderr, tau, n)
+
+
+def fewest_effective_samples(x) -> float:
+    """The smallest nᵢ/τ_int,ᵢ over independent chains (:func:`chains`; infinite for a constant
+    chain): each chain's own SE is trusted only from :data:`MIN_EFFECTIVE_SAMPLES` on, pooled or not."""
+    return min(np.inf if c.var() == 0 else c.size / integrated_autocorrelation_time(c) for c in chains(x))
 
 
 
