@@ -109,3 +109,19 @@ def test_a_step_compiled_with_the_options_agrees_with_xla_defaults_to_round_off(
     batched = cache.jit(jax.vmap(lambda s: with_options(s, 2).X))
     stacked = jax.tree_util.tree_map(lambda leaf: jnp.stack([leaf, leaf]), state)
     assert batched(stacked).shape == (2,) + state.X.shape
+
+
+def test_jit_takes_compiler_options_of_its_own_beside_sibms():
+    """A caller's compiler_options reach XLA beside sibm's own (no duplicate keyword): the same
+    option as sibm's compiles and runs; an option no XLA knows is refused by XLA, so it was passed."""
+    import pytest
+
+    from sibm import cache
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the options are CPU options")
+    same = cache.jit(lambda x: 2.0 * x, compiler_options=dict(cache.CPU_COMPILER_OPTIONS))
+    assert float(same(1.5)) == 3.0
+    unknown = cache.jit(lambda x: 2.0 * x, compiler_options={"xla_no_such_option_in_any_xla": ""})
+    with pytest.raises(Exception, match="xla_no_such_option_in_any_xla"):
+        unknown(1.5)

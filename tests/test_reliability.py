@@ -394,3 +394,33 @@ def test_plot_of_a_damaged_trajectory_is_bad_input(tmp_path, capsys):
     assert main(["run", str(TINY), "--out", str(good), "--quiet", "--set", "time.steps=10"]) == 0
     assert main(["plot", str(good), "--reference", str(out)]) == 2
     assert f"--reference {str(out / io.TRAJECTORY)!r}: cannot be read" in capsys.readouterr().err
+
+
+def test_a_series_folder_keeps_a_runs_records_for_compare_and_refuses_bad_names(tmp_path, monkeypatch, capsys):
+    """`sibm export-series A S` writes A's config and every time series, record for record, and
+    nothing else; `sibm compare` reads S as it reads A (z = 0 and D = 0 for every series)."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(TINY), "--out", "a", "--quiet", "--set", "time.steps=20", "--set", "output.equilibration=0"]) == 0
+    capsys.readouterr()
+    assert main(["export-series", "a", "s"]) == 0
+    records = io.read_series(tmp_path / "a")
+    n = min(values.shape[0] for values in records.values())
+    assert f"s: {n} records of a's time series" in capsys.readouterr().out
+    assert sorted(p.name for p in (tmp_path / "s").iterdir()) == [io.CONFIG, io.TRAJECTORY]
+    assert (tmp_path / "s" / io.CONFIG).read_bytes() == (tmp_path / "a" / io.CONFIG).read_bytes()
+    kept, snapshots, _ = io.read_trajectory(tmp_path / "s")
+    assert snapshots == {} and sorted(kept) == sorted(records)
+    for name, values in records.items():
+        np.testing.assert_array_equal(kept[name], values[:n], err_msg=name)
+    assert main(["compare", "a", "s", "--json"]) in (0, 5)  # 5: agrees, but 20 steps are too few to judge
+    rows = json.loads(capsys.readouterr().out)["series"]
+    assert rows and all(row["z"] == 0.0 and row["ks_statistic"] == 0.0 for row in rows.values())
+    assert main(["export-series", "a", "s"]) == 2
+    assert "'s': exists; name a new folder" in capsys.readouterr().err
+    assert main(["export-series", "nowhere", "t"]) == 2
+    assert "'nowhere': not a run folder (needs config.toml and trajectory.h5)" in capsys.readouterr().err
+    assert main(["export-series", "a", "no/such/t"]) == 2
+    assert "its folder 'no/such' does not exist" in capsys.readouterr().err
+    assert main(["run", str(TINY), "--out", "batch", "--quiet", "--set", "time.steps=10", "--replicas", "2"]) == 0
+    assert main(["export-series", "batch", "t"]) == 2
+    assert "'batch': a batch of 2 replicas" in capsys.readouterr().err

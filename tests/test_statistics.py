@@ -89,6 +89,21 @@ def test_compare_z_is_the_difference_in_combined_standard_errors():
     assert abs(np.mean(shifted) - 10.0) < 4 / np.sqrt(40)
 
 
+def test_difference_z_is_exact_and_signed_for_series_without_error():
+    """z = (2 − 1)/√(0.3² + 0.4²) = 2 exactly; with no error at all, equal means are z = 0 and
+    unequal ones ±∞ with the sign of the difference (a constant series is known exactly)."""
+    from sibm.statistics import SeriesEstimate, difference_z
+
+    def est(mean, se):
+        return SeriesEstimate(mean, se, 1.0, 10)
+
+    assert difference_z(est(2.0, 0.3), est(1.0, 0.4)) == pytest.approx(2.0, rel=1e-15)
+    assert difference_z(est(1.0, 0.4), est(2.0, 0.3)) == pytest.approx(-2.0, rel=1e-15)
+    assert difference_z(est(1.0, 0.0), est(1.0, 0.0)) == 0.0
+    assert difference_z(est(1.0, 0.0), est(3.0, 0.0)) == -np.inf
+    assert difference_z(est(3.0, 0.0), est(1.0, 0.0)) == np.inf
+
+
 def test_pooled_chains_give_the_mean_of_all_records_and_a_standard_error_that_covers_it():
     """One chain pools to mean_stderr itself. Three independent AR(1) chains of one law (φ = 0.8,
     lengths 1000, 2000 and 3000): the pooled mean is the mean of all 6000 records, and over 200

@@ -94,7 +94,9 @@ class jit:
     """``jax.jit(fun, **kwargs)`` with :func:`compiler_options`, made at the first call (or the
     first use of an attribute of the jitted function, such as ``lower`` or ``_cache_size``). For
     the programs that step: a run's blocks, the benchmarks' timed steps. Called inside another
-    trace (compiler options belong to a top-level program only), ``fun`` is traced inline."""
+    trace (compiler options belong to a top-level program only), ``fun`` is traced inline. A
+    ``compiler_options`` argument adds to (and overrides) :func:`compiler_options`. It wraps
+    functions, not methods (it has no ``__get__``)."""
 
     def __init__(self, fun, **kwargs):
         functools.update_wrapper(self, fun)
@@ -102,8 +104,10 @@ class jit:
 
     def _program(self):
         if self._jitted is None:
-            options = compiler_options()  # passed only when there are some: an older JAX has no such argument
-            self._jitted = jax.jit(self._fun, **({"compiler_options": options} if options else {}), **self._kwargs)
+            kwargs = dict(self._kwargs)
+            options = {**compiler_options(), **kwargs.pop("compiler_options", {})}
+            # passed only when there are some: an older JAX has no such argument
+            self._jitted = jax.jit(self._fun, **({"compiler_options": options} if options else {}), **kwargs)
         return self._jitted
 
     def __call__(self, *args, **kwargs):

@@ -71,6 +71,30 @@ def _export_state(args):
     return EXIT_OK
 
 
+def _export_series(args):
+    """Write FOLDER's config and time series (no snapshots, no checkpoint) to a new folder DEST."""
+    from sibm import io
+
+    folder, dest = Path(args.dir), Path(args.dest)
+    replicas = load_config(folder / io.CONFIG).run.replicas if (folder / io.CONFIG).is_file() else 1
+    if replicas > 1:
+        raise ConfigError(f"{str(folder)!r}: a batch of {replicas} replicas; name one of its replica folders")
+    if not (folder / io.CONFIG).is_file() or not (folder / io.TRAJECTORY).is_file():
+        raise ConfigError(f"{str(folder)!r}: not a run folder (needs {io.CONFIG} and {io.TRAJECTORY})")
+    if dest.exists():
+        raise ConfigError(f"{str(dest)!r}: exists; name a new folder (a series folder never replaces anything)")
+    if not dest.parent.is_dir():
+        raise ConfigError(f"{str(dest)!r}: its folder {str(dest.parent)!r} does not exist")
+    try:
+        n = io.export_series(folder, dest)
+    except OSError as error:  # h5py reports a damaged file as OSError
+        raise ConfigError(f"{str(folder / io.TRAJECTORY)!r}: cannot be read ({error})") from None
+    size = sum(path.stat().st_size for path in dest.iterdir())
+    print(f"{dest}: {n} records of {folder}'s time series ({size / 1024:.0f} KiB); "
+          f"sibm compare takes it as a run folder")
+    return EXIT_OK
+
+
 def _status(args):
     """Where runs, batches or sweeps stand: each run folder's state, step and simulated time, folder
     by folder (``--json``: one object per folder, a list of them for several)."""
@@ -796,6 +820,12 @@ def parser():
     q.add_argument("dir", help="run folder")
     q.add_argument("file", help="the state file to write, FILE.npz")
     q.set_defaults(func=_export_state)
+    q = sub.add_parser("export-series", help="write a run folder's config and time series (no snapshots, no "
+                       "checkpoint) to a new folder that sibm compare takes: to keep a run's records where its folder "
+                       "does not survive")
+    q.add_argument("dir", help="run folder")
+    q.add_argument("dest", help="the folder to write (must not exist)")
+    q.set_defaults(func=_export_series)
     q = sub.add_parser("status", help="where a run, a batch or a sweep stands (read only; a running one may be inspected)")
     q.add_argument("dirs", nargs="+", metavar="dir", help="run folders, batch folders or sweep folders")
     q.add_argument("--json", action="store_true",

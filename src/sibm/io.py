@@ -116,6 +116,23 @@ def read_series(folder: Path) -> dict:
         return {k: v[()] for k, v in f["series"].items()}
 
 
+def export_series(folder: Path, dest: Path) -> int:
+    """A series folder: ``dest/config.toml`` (FOLDER's) and ``dest/trajectory.h5`` holding FOLDER's
+    time series alone, cut to the shortest (a running FOLDER may be between two appends). What
+    ``sibm compare`` and ``sibm plot``'s series need, in kilobytes; no snapshots, no checkpoint.
+    Returns the number of records."""
+    series = read_series(folder)
+    n = min((values.shape[0] for values in series.values()), default=0)
+    dest.mkdir()
+    (dest / CONFIG).write_bytes((Path(folder) / CONFIG).read_bytes())
+    create_trajectory(dest)
+    with _writable(dest) as f:
+        f.attrs["exported_from"] = Path(folder).resolve().name
+        for name, values in series.items():
+            f["series"].create_dataset(name, data=values[:n], compression="gzip")
+    return n
+
+
 def read_trajectory(folder: Path):
     """(series, snapshots, faces) as dicts of NumPy arrays (faces None without a membrane)."""
     with h5py.File(Path(folder) / TRAJECTORY, "r") as f:

@@ -109,18 +109,22 @@ def relaxation_stderr(x, tau: float, interval: float, variance: Optional[float] 
     return float(np.sqrt((x.var() if variance is None else variance) * factor / n))
 
 
+def difference_z(a: SeriesEstimate, b: SeriesEstimate) -> float:
+    """(mean_a − mean_b)/√(SE_a² + SE_b²): 0 for equal means with no error, ±∞ for unequal ones."""
+    spread = np.hypot(a.stderr, b.stderr)
+    if spread > 0:
+        return float((a.mean - b.mean) / spread)
+    return 0.0 if a.mean == b.mean else float(np.copysign(np.inf, a.mean - b.mean))
+
+
 def chains_spread(x) -> float:
     """Do independent chains (:func:`chains`) sample one law? The largest |z| of one chain's
     mean against the other chains pooled (:func:`pooled_mean_stderr`), 0 for one chain."""
     parts = chains(x)
     if len(parts) < 2:
         return 0.0
-    worst = 0.0
-    for i, chain in enumerate(parts):
-        one, rest = mean_stderr(chain), pooled_mean_stderr(parts[:i] + parts[i + 1:])
-        spread = np.hypot(one.stderr, rest.stderr)
-        worst = max(worst, abs(one.mean - rest.mean) / spread if spread > 0 else (0.0 if one.mean == rest.mean else np.inf))
-    return float(worst)
+    return max(abs(difference_z(mean_stderr(chain), pooled_mean_stderr(parts[:i] + parts[i + 1:])))
+               for i, chain in enumerate(parts))
 
 
 class TwoSampleTest(NamedTuple):
@@ -175,9 +179,7 @@ def compare(a, b) -> Comparison:
     difference in combined SEs, and the effective-size Kolmogorov–Smirnov test (docs/mc.md).
     Either side may be a list of independent chains of its law (:func:`pooled_mean_stderr`)."""
     ea, eb = pooled_mean_stderr(a), pooled_mean_stderr(b)
-    spread = np.hypot(ea.stderr, eb.stderr)
-    z = (ea.mean - eb.mean) / spread if spread > 0 else (0.0 if ea.mean == eb.mean else np.copysign(np.inf, ea.mean - eb.mean))
-    return Comparison(ea, eb, float(z), two_sample_ks(a, b))
+    return Comparison(ea, eb, difference_z(ea, eb), two_sample_ks(a, b))
 
 
 def _paired(t, y):
