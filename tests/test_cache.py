@@ -122,6 +122,7 @@ def test_jit_takes_compiler_options_of_its_own_beside_sibms():
         pytest.skip("the options are CPU options")
     same = cache.jit(lambda x: 2.0 * x, compiler_options=dict(cache.CPU_COMPILER_OPTIONS))
     assert float(same(1.5)) == 3.0
+    assert float(cache.jit(lambda x: 2.0 * x, compiler_options=None)(1.5)) == 3.0  # as jax.jit takes it
     unknown = cache.jit(lambda x: 2.0 * x, compiler_options={"xla_no_such_option_in_any_xla": ""})
     with pytest.raises(Exception, match="xla_no_such_option_in_any_xla"):
         unknown(1.5)

@@ -282,8 +282,10 @@ def test_vesicle_and_well_runs_record_their_series_and_plot(tmp_path, extra, exp
         assert abs(series["radius"][0] / 30.0 - 1) < 0.02
     assert main(["plot", str(out)]) == 0 and (out / "plot.png").exists()
     assert (out / "snapshots.png").exists() == ("volume" in expected)
-    if "volume" in expected:  # drawn against a reference run (itself here); a folder without a trajectory is refused
-        assert main(["plot", str(out), "--reference", str(out)]) == 0
+    if "volume" in expected:  # drawn against a reference run (itself here, then its series folder); a folder
+        assert main(["plot", str(out), "--reference", str(out)]) == 0  # without a trajectory is refused
+        assert main(["export-series", str(out), str(tmp_path / "series")]) == 0
+        assert main(["plot", str(out), "--reference", str(tmp_path / "series")]) == 0
         assert main(["plot", str(out), "--reference", str(tmp_path)]) == EXIT_BAD_INPUT
     else:
         assert main(["plot", str(out), "--reference", str(out)]) == EXIT_BAD_INPUT  # not a vesicle run

@@ -397,17 +397,23 @@ def test_plot_of_a_damaged_trajectory_is_bad_input(tmp_path, capsys):
 
 
 def test_a_series_folder_keeps_a_runs_records_for_compare_and_refuses_bad_names(tmp_path, monkeypatch, capsys):
-    """`sibm export-series A S` writes A's config and every time series, record for record, and
-    nothing else; `sibm compare` reads S as it reads A (z = 0 and D = 0 for every series)."""
+    """`sibm export-series A S` writes A's config and every time series up to A's newest
+    checkpoint, record for record, and nothing else; `sibm compare` reads S as it reads A (z = 0
+    and D = 0 for every series) but will not pool S with A; plot, status and resume refuse S; a
+    failed export leaves nothing behind."""
     monkeypatch.chdir(tmp_path)
     assert main(["run", str(TINY), "--out", "a", "--quiet", "--set", "time.steps=20", "--set", "output.equilibration=0"]) == 0
+    records = io.read_series(tmp_path / "a")
+    n = int(io.load_checkpoint(tmp_path / "a")["n_records"])
+    assert n == min(values.shape[0] for values in records.values()) > 2
+    io.append_block(tmp_path / "a", {"time": records["time"][-1:] + 1.0}, {})  # a block half-appended after it
     capsys.readouterr()
     assert main(["export-series", "a", "s"]) == 0
-    records = io.read_series(tmp_path / "a")
-    n = min(values.shape[0] for values in records.values())
-    assert f"s: {n} records of a's time series" in capsys.readouterr().out
+    assert f"s: {n} records of a's time series, up to its newest checkpoint" in capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "s"]
     assert sorted(p.name for p in (tmp_path / "s").iterdir()) == [io.CONFIG, io.TRAJECTORY]
     assert (tmp_path / "s" / io.CONFIG).read_bytes() == (tmp_path / "a" / io.CONFIG).read_bytes()
+    assert io.series_source(tmp_path / "s") == str((tmp_path / "a").resolve()) and io.series_source(tmp_path / "a") is None
     kept, snapshots, _ = io.read_trajectory(tmp_path / "s")
     assert snapshots == {} and sorted(kept) == sorted(records)
     for name, values in records.items():
@@ -415,12 +421,28 @@ def test_a_series_folder_keeps_a_runs_records_for_compare_and_refuses_bad_names(
     assert main(["compare", "a", "s", "--json"]) in (0, 5)  # 5: agrees, but 20 steps are too few to judge
     rows = json.loads(capsys.readouterr().out)["series"]
     assert rows and all(row["z"] == 0.0 and row["ks_statistic"] == 0.0 for row in rows.values())
+    assert main(["run", str(TINY), "--out", "b", "--quiet", "--set", "time.steps=20", "--set", "seed=3"]) == 0
+    capsys.readouterr()
+    assert main(["compare", "b", "a", "--pool-reference", "s"]) == 2
+    assert "a series folder and the run it was exported from" in capsys.readouterr().err
+    for command in (["plot", "s"], ["status", "s"], ["resume", "s"]):
+        assert main(command) == 2, command
+        assert f"'s': a series folder (sibm export-series of {(tmp_path / 'a').resolve()})" in capsys.readouterr().err
     assert main(["export-series", "a", "s"]) == 2
     assert "'s': exists; name a new folder" in capsys.readouterr().err
     assert main(["export-series", "nowhere", "t"]) == 2
-    assert "'nowhere': not a run folder (needs config.toml and trajectory.h5)" in capsys.readouterr().err
+    assert "'nowhere': not a run folder (no config.toml or trajectory.h5)" in capsys.readouterr().err
     assert main(["export-series", "a", "no/such/t"]) == 2
     assert "its folder 'no/such' does not exist" in capsys.readouterr().err
+    (tmp_path / "new").mkdir()
+    shutil.copy(tmp_path / "a" / io.CONFIG, tmp_path / "new" / io.CONFIG)
+    io.create_trajectory(tmp_path / "new")
+    assert main(["export-series", "new", "t"]) == 2  # a run not started: no checkpoint, no records
+    assert "'new'" in capsys.readouterr().err
+    (tmp_path / "a" / io.TRAJECTORY).write_bytes(b"not an HDF5 file")
+    assert main(["export-series", "a", "t"]) == 2
+    assert "trajectory.h5': cannot be read" in capsys.readouterr().err
+    assert not (tmp_path / "t").exists() and not list(tmp_path.glob(".t.partial-*"))
     assert main(["run", str(TINY), "--out", "batch", "--quiet", "--set", "time.steps=10", "--replicas", "2"]) == 0
     assert main(["export-series", "batch", "t"]) == 2
     assert "'batch': a batch of 2 replicas" in capsys.readouterr().err

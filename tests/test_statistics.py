@@ -102,6 +102,7 @@ def test_difference_z_is_exact_and_signed_for_series_without_error():
     assert difference_z(est(1.0, 0.0), est(1.0, 0.0)) == 0.0
     assert difference_z(est(1.0, 0.0), est(3.0, 0.0)) == -np.inf
     assert difference_z(est(3.0, 0.0), est(1.0, 0.0)) == np.inf
+    assert np.isnan(difference_z(est(np.nan, 0.0), est(1.0, 0.0))) and np.isnan(difference_z(est(1.0, np.nan), est(1.0, 0.0)))
 
 
 def test_pooled_chains_give_the_mean_of_all_records_and_a_standard_error_that_covers_it():
@@ -142,6 +143,8 @@ def test_chains_spread_sees_one_chain_away_from_the_others():
     spreads = [chains_spread([rng.normal(size=500) for _ in range(3)]) for _ in range(200)]
     assert sum(s > 3 for s in spreads) <= 6
     assert chains_spread([rng.normal(size=500)]) == 0.0
+    broken = [rng.normal(size=500), np.append(rng.normal(size=499), np.nan)]
+    assert np.isnan(chains_spread(broken)) and np.isnan(chains_spread(broken[::-1]))
     parts = [rng.normal(size=500) for _ in range(3)]
     parts[1] = parts[1] + 10 / np.sqrt(500)
     assert chains_spread(parts) > 6

@@ -105,7 +105,7 @@ class jit:
     def _program(self):
         if self._jitted is None:
             kwargs = dict(self._kwargs)
-            options = {**compiler_options(), **kwargs.pop("compiler_options", {})}
+            options = {**compiler_options(), **(kwargs.pop("compiler_options", None) or {})}
             # passed only when there are some: an older JAX has no such argument
             self._jitted = jax.jit(self._fun, **({"compiler_options": options} if options else {}), **kwargs)
         return self._jitted

@@ -45,7 +45,29 @@ def _resume(args):
         return _sweep_exit(sweep.run_sweep(Path(args.dir), args.scheduler, args.workers, args.quiet))
     if args.scheduler is not None or args.workers is not None:
         raise ConfigError(f"{args.dir!r}: --scheduler and --workers are for sweep folders")
+    _not_a_series_folder(Path(args.dir), "holds records only: it cannot be resumed; resume the run it was exported from")
     return EXIT_CODES[runfolder.resume(Path(args.dir), args.steps, quiet=args.quiet).value]
+
+
+def _one_run_folder(folder: Path, needs: tuple) -> None:
+    """Refuse a batch folder (name a replica) and a folder without the files ``needs`` names."""
+    from sibm import io
+
+    if (folder / io.CONFIG).is_file():
+        replicas = load_config(folder / io.CONFIG).run.replicas
+        if replicas > 1:
+            raise ConfigError(f"{str(folder)!r}: a batch of {replicas} replicas; name one of its replica folders")
+    missing = [name for name in needs if not (folder / name).is_file()]
+    if missing:
+        raise ConfigError(f"{str(folder)!r}: not a run folder (no {' or '.join(missing)})")
+
+
+def _new_path(path: Path, what: str) -> None:
+    """Refuse a path that exists (nothing is written over) or whose folder does not."""
+    if path.exists():
+        raise ConfigError(f"{str(path)!r}: exists; name a new {what} (an export never replaces anything)")
+    if not path.parent.is_dir():
+        raise ConfigError(f"{str(path)!r}: its folder {str(path.parent)!r} does not exist")
 
 
 def _export_state(args):
@@ -53,17 +75,10 @@ def _export_state(args):
     from sibm import io
 
     folder, path = Path(args.dir), Path(args.file)
-    if not (folder / io.CONFIG).is_file():
-        raise ConfigError(f"{str(folder)!r}: not a run folder (no {io.CONFIG})")
-    replicas = load_config(folder / io.CONFIG).run.replicas
-    if replicas > 1:
-        raise ConfigError(f"{str(folder)!r}: a batch of {replicas} replicas; name one of its replica folders")
+    _one_run_folder(folder, (io.CONFIG,))
     if path.suffix != ".npz":
         raise ConfigError(f"{str(path)!r}: a state file is written as .npz (numpy's archive); name it FILE.npz")
-    if path.exists():
-        raise ConfigError(f"{str(path)!r}: exists; name a new file (a state file never replaces one)")
-    if not path.parent.is_dir():
-        raise ConfigError(f"{str(path)!r}: its folder {str(path.parent)!r} does not exist")
+    _new_path(path, "file")
     checkpoint = io.load_checkpoint(folder, report=lambda message: print(f"sibm: {message}", file=sys.stderr))
     io.save_state(path, checkpoint)
     print(f"{path}: the positions of {len(checkpoint['X'])} points at step {int(checkpoint['step'])} of {folder} "
@@ -72,26 +87,16 @@ def _export_state(args):
 
 
 def _export_series(args):
-    """Write FOLDER's config and time series (no snapshots, no checkpoint) to a new folder DEST."""
+    """Write FOLDER's config and time series up to its newest checkpoint to a new folder DEST."""
     from sibm import io
 
     folder, dest = Path(args.dir), Path(args.dest)
-    replicas = load_config(folder / io.CONFIG).run.replicas if (folder / io.CONFIG).is_file() else 1
-    if replicas > 1:
-        raise ConfigError(f"{str(folder)!r}: a batch of {replicas} replicas; name one of its replica folders")
-    if not (folder / io.CONFIG).is_file() or not (folder / io.TRAJECTORY).is_file():
-        raise ConfigError(f"{str(folder)!r}: not a run folder (needs {io.CONFIG} and {io.TRAJECTORY})")
-    if dest.exists():
-        raise ConfigError(f"{str(dest)!r}: exists; name a new folder (a series folder never replaces anything)")
-    if not dest.parent.is_dir():
-        raise ConfigError(f"{str(dest)!r}: its folder {str(dest.parent)!r} does not exist")
-    try:
-        n = io.export_series(folder, dest)
-    except OSError as error:  # h5py reports a damaged file as OSError
-        raise ConfigError(f"{str(folder / io.TRAJECTORY)!r}: cannot be read ({error})") from None
+    _one_run_folder(folder, (io.CONFIG, io.TRAJECTORY))
+    _new_path(dest, "folder")
+    n = io.export_series(folder, dest)
     size = sum(path.stat().st_size for path in dest.iterdir())
-    print(f"{dest}: {n} records of {folder}'s time series ({size / 1024:.0f} KiB); "
-          f"sibm compare takes it as a run folder")
+    print(f"{dest}: {n} records of {folder}'s time series, up to its newest checkpoint ({size / 1024:.0f} KiB); "
+          f"sibm compare and sibm plot --reference take it as a run folder")
     return EXIT_OK
 
 
@@ -124,6 +129,7 @@ def _status_table(folder: Path):
         runs = [(p["name"], folder / sweep.RUNS / p["name"], apply_overrides(base, p["overrides"])["time"])
                 for p in spec["points"]]
     elif (folder / io.CONFIG).exists():
+        _not_a_series_folder(folder, "holds records only: nothing runs there")
         runs = [(run.name, run, None) for run in replica_folders(folder) or [folder]]
     else:
         raise io.FolderError(f"{str(folder)!r}: not a run, batch or sweep folder (no config.toml or sweep.json)")
@@ -593,6 +599,7 @@ def _plot(args):
     for run in replica_folders(folder) or [folder]:  # a batch: each replica's figures in its folder
         if not (run / "trajectory.h5").exists():
             raise ConfigError(f"{str(run)!r}: no trajectory.h5 to plot")
+        _not_a_series_folder(run, "has no snapshots to draw; plot the run it was exported from, or give it as --reference")
         try:
             paths = plot_run(run, reference)
         except OSError as error:  # h5py reports a damaged file as OSError
@@ -663,11 +670,28 @@ def _equilibrated_run(folder: Path, after: Optional[float]):
         raise ConfigError(f"{str(folder)!r}: not a run folder (needs {io.TRAJECTORY} and {io.CONFIG}; "
                           "for a batch, name one replica's folder)")
     after = load_config(folder / io.CONFIG).output.equilibration if after is None else after
+    return io.equilibrated_series(io.complete_series(folder), after), after
+
+
+def _not_a_series_folder(folder: Path, why: str) -> None:
+    from sibm import io
+
     try:
-        series, _, _ = io.read_trajectory(folder)
-    except OSError as error:  # h5py reports a damaged file as OSError
-        raise ConfigError(f"{str(folder / io.TRAJECTORY)!r}: cannot be read ({error})") from None
-    return io.equilibrated_series(series, after), after
+        source = io.series_source(folder)
+    except OSError:  # no trajectory.h5, or a damaged one: reported where it is read
+        return
+    if source is not None:
+        raise ConfigError(f"{str(folder)!r}: a series folder (sibm export-series of {source}) {why}")
+
+
+def _run_identity(folder: Path) -> str:
+    """Which run a folder's records are: a series folder's source (``sibm export-series``), else the folder."""
+    from sibm import io
+
+    try:
+        return io.series_source(folder) or str(folder.resolve())
+    except OSError:  # no trajectory.h5, or a damaged one: reported when it is read
+        return str(folder.resolve())
 
 
 def _compare(args):
@@ -679,9 +703,10 @@ def _compare(args):
         raise ConfigError(f"--max-z {args.max_z} --min-p {args.min_p} --min-samples {args.min_samples}: "
                           "need max-z > 0, 0 ≤ min-p < 1 and min-samples > 0")
     run_folders, ref_folders = [args.run] + (args.pool_run or []), [args.reference] + (args.pool_reference or [])
-    resolved = [Path(folder).resolve() for folder in run_folders + ref_folders]
-    if len(set(resolved)) < len(resolved) and not (len(resolved) == 2 and args.run == args.reference):
-        raise ConfigError(f"{', '.join(run_folders + ref_folders)}: a folder named twice would be pooled as two "
+    sources = [_run_identity(Path(folder)) for folder in run_folders + ref_folders]
+    if len(sources) > 2 and len(set(sources)) < len(sources):  # two folders are not pooled: a run against itself is allowed
+        raise ConfigError(f"{', '.join(run_folders + ref_folders)}: a run named twice (the same folder, or a series "
+                          "folder and the run it was exported from, or two exports of one run) would be pooled as two "
                           "independent chains (its SE shrunk by √2); name each run once")
     runs = [_equilibrated_run(Path(folder), args.after) for folder in run_folders]
     refs = [_equilibrated_run(Path(folder), args.reference_after) for folder in ref_folders]

@@ -9,12 +9,15 @@ Layout of ``trajectory.h5``:
   /mesh/faces             (F, 3) vertex indices
   /fluid/modal_temperature  T_k of (4.7) averaged over the records, one per mode pair; /fluid/on_K
 The file is opened, extended and closed once per block, so an interrupted run leaves it readable.
+A series folder (``sibm export-series``, :func:`export_series`) holds /series alone, its
+trajectory.h5 marked with the attribute ``exported_from``.
 """
 
 import fcntl
 import hashlib
 import json
 import os
+import shutil
 import time
 import tomllib
 import zipfile
@@ -116,21 +119,61 @@ def read_series(folder: Path) -> dict:
         return {k: v[()] for k, v in f["series"].items()}
 
 
+EXPORTED_FROM = "exported_from"
+"""The attribute of a series folder's trajectory.h5 (:func:`export_series`): the resolved path of the
+run folder it was exported from, which ``sibm compare`` takes as its identity."""
+
+
 def export_series(folder: Path, dest: Path) -> int:
-    """A series folder: ``dest/config.toml`` (FOLDER's) and ``dest/trajectory.h5`` holding FOLDER's
-    time series alone, cut to the shortest (a running FOLDER may be between two appends). What
-    ``sibm compare`` and ``sibm plot``'s series need, in kilobytes; no snapshots, no checkpoint.
-    Returns the number of records."""
-    series = read_series(folder)
-    n = min((values.shape[0] for values in series.values()), default=0)
-    dest.mkdir()
-    (dest / CONFIG).write_bytes((Path(folder) / CONFIG).read_bytes())
-    create_trajectory(dest)
-    with _writable(dest) as f:
-        f.attrs["exported_from"] = Path(folder).resolve().name
-        for name, values in series.items():
-            f["series"].create_dataset(name, data=values[:n], compression="gzip")
+    """A series folder: ``dest/config.toml`` (FOLDER's) and a gzipped ``dest/trajectory.h5`` with
+    FOLDER's time series alone, up to its newest checkpoint (:func:`complete_series`). No
+    snapshots, no checkpoint. Written to a temporary sibling folder and renamed, so a failure
+    leaves no DEST. Returns the number of records."""
+    folder, dest = Path(folder), Path(dest)
+    series = complete_series(folder)
+    n = min(values.shape[0] for values in series.values())
+    partial = dest.with_name(f".{dest.name}.partial-{os.getpid()}")
+    try:
+        partial.mkdir()
+        (partial / CONFIG).write_bytes((folder / CONFIG).read_bytes())
+        create_trajectory(partial)
+        with _writable(partial) as f:
+            f.attrs[EXPORTED_FROM] = series_source(folder) or str(folder.resolve())  # an export of an export: the run
+            for name, values in series.items():
+                f["series"].create_dataset(name, data=values, compression="gzip")
+        os.rename(partial, dest)
+    except OSError as error:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise FolderError(f"{str(dest)!r}: cannot be written ({error})") from None
     return n
+
+
+def complete_series(folder: Path) -> dict:
+    """The time series of a run folder up to its newest checkpoint, which a running run writes
+    after the records it covers (later ones may be half-appended), or all of a series folder's.
+    Raises :class:`FolderError` when there are none or the file cannot be read."""
+    folder = Path(folder)
+    try:
+        source = series_source(folder)
+        series = read_series(folder)
+    except (OSError, KeyError) as error:  # h5py reports a damaged file as OSError; KeyError: no /series
+        raise FolderError(f"{str(folder / TRAJECTORY)!r}: cannot be read ({error})") from None
+    n = min((values.shape[0] for values in series.values()), default=0) if source else \
+        int(load_checkpoint(folder)["n_records"])
+    short = sorted(name for name, values in series.items() if values.shape[0] < n)
+    if short:
+        raise FolderError(f"{str(folder / TRAJECTORY)!r}: {', '.join(short)} hold fewer records than the "
+                          f"checkpoint's {n}")
+    if n == 0:
+        raise FolderError(f"{str(folder)!r}: no records yet")
+    return {name: values[:n] for name, values in series.items()}
+
+
+def series_source(folder: Path) -> Optional[str]:
+    """The run folder a series folder was exported from (:data:`EXPORTED_FROM`), None for a run folder."""
+    with h5py.File(Path(folder) / TRAJECTORY, "r") as f:
+        source = f.attrs.get(EXPORTED_FROM)
+    return None if source is None else str(source)
 
 
 def read_trajectory(folder: Path):

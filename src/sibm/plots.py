@@ -38,7 +38,7 @@ def draw_vesicle(a, b, config, series, n_vertices: int, reference=None):
         a.axhline(R, ls=":", color="C1", lw=0.8, label=f"(4.19) with the wall offset 2c: {R:.1f} nm")
     if reference is not None:
         ref_config = load_config(Path(reference) / io.CONFIG)
-        ref_series = io.equilibrated_series(io.read_trajectory(reference)[0], ref_config.output.equilibration)
+        ref_series = io.equilibrated_series(io.complete_series(reference), ref_config.output.equilibration)
         if "radius" not in ref_series or ref_series["radius"].size < 2:
             raise ValueError(f"--reference {str(reference)!r}: no vesicle radius recorded after its "
                              f"output.equilibration = {ref_config.output.equilibration:g}")

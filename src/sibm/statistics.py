@@ -110,7 +110,10 @@ def relaxation_stderr(x, tau: float, interval: float, variance: Optional[float] 
 
 
 def difference_z(a: SeriesEstimate, b: SeriesEstimate) -> float:
-    """(mean_a − mean_b)/√(SE_a² + SE_b²): 0 for equal means with no error, ±∞ for unequal ones."""
+    """(mean_a − mean_b)/√(SE_a² + SE_b²): 0 for equal means with no error, ±∞ for unequal ones,
+    NaN where a mean or an SE is (a series with a non-finite record)."""
+    if np.isnan([a.mean, b.mean, a.stderr, b.stderr]).any():
+        return float("nan")
     spread = np.hypot(a.stderr, b.stderr)
     if spread > 0:
         return float((a.mean - b.mean) / spread)
@@ -119,12 +122,12 @@ def difference_z(a: SeriesEstimate, b: SeriesEstimate) -> float:
 
 def chains_spread(x) -> float:
     """Do independent chains (:func:`chains`) sample one law? The largest |z| of one chain's
-    mean against the other chains pooled (:func:`pooled_mean_stderr`), 0 for one chain."""
+    mean against the other chains pooled (:func:`pooled_mean_stderr`), 0 for one chain, NaN when
+    any chain's is (a non-finite record)."""
     parts = chains(x)
-    if len(parts) < 2:
-        return 0.0
-    return max(abs(difference_z(mean_stderr(chain), pooled_mean_stderr(parts[:i] + parts[i + 1:])))
-               for i, chain in enumerate(parts))
+    z = [abs(difference_z(mean_stderr(chain), pooled_mean_stderr(parts[:i] + parts[i + 1:])))
+         for i, chain in enumerate(parts)] if len(parts) > 1 else [0.0]
+    return float("nan") if any(np.isnan(z)) else max(z)
 
 
 class TwoSampleTest(NamedTuple):
