@@ -674,6 +674,7 @@ def _equilibrated_run(folder: Path, after: Optional[float]):
 
 
 def _not_a_series_folder(folder: Path, why: str) -> None:
+    """Refuse a series folder (``sibm export-series``) where a run folder is needed, saying ``why``."""
     from sibm import io
 
     try:
