@@ -131,7 +131,6 @@ def export_series(folder: Path, dest: Path) -> int:
     leaves no DEST. Returns the number of records."""
     folder, dest = Path(folder), Path(dest)
     series = complete_series(folder)
-    n = min(values.shape[0] for values in series.values())
     partial = dest.with_name(f".{dest.name}.partial-{os.getpid()}")
     try:
         partial.mkdir()
@@ -145,7 +144,7 @@ def export_series(folder: Path, dest: Path) -> int:
     except OSError as error:
         shutil.rmtree(partial, ignore_errors=True)
         raise FolderError(f"{str(dest)!r}: cannot be written ({error})") from None
-    return n
+    return len(next(iter(series.values())))  # complete_series cut every series to one length
 
 
 def complete_series(folder: Path) -> dict:
